@@ -1,0 +1,37 @@
+"""Chapter III-A: impedance module (26)-(30) -> desired force and desired chamber pressures."""
+
+from __future__ import annotations
+
+import sympy as sp
+
+from .plant import clamp, friction_force
+from .symbols import A1, A2, Ap, P
+
+__all__ = ["desired_force", "desired_pressures_unclamped", "desired_pressures"]
+
+
+def desired_force(x, v, f_load, x_d, v_d, a_d, form: str = "printed") -> sp.Expr:
+    """Desired piston force F_D [N], (28).
+
+    ``form="printed"`` uses the target (27) as printed, ``+F_L`` on the right-hand side (the
+    thesis preset); ``form="passive"`` uses ``-F_L``, for which F_L cancels when M = M~.
+    """
+    sign = {"printed": 1, "passive": -1}[form]
+    m, m_t = P["mass"], P["m_tilde"]
+    target = sign * f_load - P["b_tilde"] * (v - v_d) - P["k_tilde"] * (x - x_d)
+    return m / m_t * (target + m_t * a_d) + P["beta"] * v + friction_force(v) + f_load
+
+
+def desired_pressures_unclamped(f_d) -> tuple[sp.Expr, sp.Expr]:
+    """P1D, P2D [Pa] solving (29) F_D = P1D A1 - P2D A2 - P_atm A_p and (30) P1D + P2D = P_sum."""
+    p1d = (f_d + P["p_atm"] * Ap + P["p_sum"] * A2) / (A1 + A2)
+    return p1d, P["p_sum"] - p1d
+
+
+def desired_pressures(f_d) -> tuple[sp.Expr, sp.Expr]:
+    """Desired pressures kept in the reachable range [P_atm, P_s]."""
+    p1d, p2d = desired_pressures_unclamped(f_d)
+    return (
+        clamp(p1d, P["p_atm"], P["p_supply"]),
+        clamp(p2d, P["p_atm"], P["p_supply"]),
+    )

@@ -1,0 +1,133 @@
+"""Chapter II: piston-load dynamics (1), chamber pressures (21), valve flows (22)-(25), wall.
+
+Signs follow SPEC section 2: atmosphere pushes on the rod end against extension
+(``- P_atm A_p``), the wall is a penetration spring, chamber volumes include the dead length.
+"""
+
+from __future__ import annotations
+
+import sympy as sp
+
+from .program import Program
+from .symbols import (
+    A1, A2, Ap, C1, C2, P, P_cr, inv_k, kRT, km1_k, psi_lin, wall_on,
+    FLOW_LINEAR_RATIO,
+)
+
+__all__ = [
+    "chamber_volumes", "orifice_flow", "valve_ports", "chamber_flow", "plant_rhs", "pressure_rate", "wall_force",
+    "friction_force", "piston_acceleration", "end_stop_projection", "clamp",
+]
+
+
+def clamp(value: sp.Expr, lo: sp.Expr, hi: sp.Expr) -> sp.Expr:
+    """``value`` limited to [lo, hi], written with comparisons so that NaN propagates.
+
+    casadi's ``fmin``/``fmax`` return the non-NaN argument, which would hide a diverged state.
+    """
+    return sp.Piecewise((lo, value < lo), (hi, value > hi), (value, True))
+
+
+def chamber_volumes(x: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+    """Chamber volumes V1, V2 [m^3] at piston position ``x`` [m], dead length included."""
+    return A1 * (x + P["x_inact"]), A2 * (P["stroke"] - x + P["x_inact"])
+
+
+def _psi(r: sp.Expr) -> sp.Expr:
+    """Flow function of the pressure ratio r = P_down/P_up in [0, 1] (24), regularised at 1."""
+    subsonic = C2 * r**inv_k * sp.sqrt(1 - r**km1_k)
+    linear = psi_lin * (1 - r) / (1 - FLOW_LINEAR_RATIO)
+    return sp.Piecewise((C1, r <= P_cr), (subsonic, r <= FLOW_LINEAR_RATIO), (linear, True))
+
+
+def orifice_flow(p_a: sp.Expr, p_b: sp.Expr) -> sp.Expr:
+    """Signed mass flow [kg/s] from port a to port b through one open valve, (24)-(25).
+
+    For ``p_a >= p_b`` this is q_m(p_a, p_b) of (24); for ``p_a < p_b`` the flow reverses,
+    ``-q_m(p_b, p_a)``, so the law is antisymmetric and zero at equal pressures.
+    """
+    forward = p_a >= p_b
+    p_up = sp.Piecewise((p_a, forward), (p_b, True))
+    p_down = sp.Piecewise((p_b, forward), (p_a, True))
+    direction = sp.Piecewise((1, forward), (-1, True))
+    return direction * P["c_f"] * P["a_valve"] * p_up / sp.sqrt(P["temperature"]) * _psi(
+        p_down / p_up
+    )
+
+
+def valve_ports(mode: sp.Expr, p: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+    """Ports (a, b) of the open valve of a chamber at pressure ``p`` for a valve-pair mode.
+
+    ``mode`` is +1 (supply valve open: supply -> chamber), -1 (exhaust valve open:
+    chamber -> atmosphere) or 0 (both closed; the ports are then irrelevant).
+    """
+    charging = mode > 0
+    return (
+        sp.Piecewise((P["p_supply"], charging), (p, True)),
+        sp.Piecewise((p, charging), (P["p_atm"], True)),
+    )
+
+
+def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: str = "") -> sp.Expr:
+    """Valve mass flow into a chamber [kg/s] for a valve-pair mode, (22)-(23).
+
+    Only one orifice law is evaluated: the open valve's ports are selected first (bound as
+    intermediates ``port_a{tag}``, ``port_b{tag}`` when a program is given).
+    """
+    port_a, port_b = valve_ports(mode, p)
+    if prog is not None:
+        port_a, port_b = prog.let(f"port_a{tag}", port_a), prog.let(f"port_b{tag}", port_b)
+    return mode * orifice_flow(port_a, port_b)
+
+
+def pressure_rate(mdot: sp.Expr, p: sp.Expr, volume: sp.Expr, dvolume: sp.Expr) -> sp.Expr:
+    """Chamber pressure derivative [Pa/s], (21): kRT/V mdot - k p dV/dt / V."""
+    return kRT / volume * mdot - P["k_gas"] * p * dvolume / volume
+
+
+def wall_force(x: sp.Expr) -> sp.Expr:
+    """Wall force F_L [N] on the piston: penetration spring k_obj (x - x_obj) beyond x_obj."""
+    return wall_on * sp.Piecewise((P["k_obj"] * (x - P["x_obj"]), x > P["x_obj"]), (0, True))
+
+
+def friction_force(v: sp.Expr) -> sp.Expr:
+    """Coulomb friction F_f [N] (sign(0) = 0)."""
+    return P["f_coulomb"] * sp.sign(v)
+
+
+def piston_acceleration(x, v, p1, p2) -> sp.Expr:
+    """Piston acceleration [m/s^2] from (1) with the physical sign of the rod term."""
+    net = p1 * A1 - p2 * A2 - P["p_atm"] * Ap - P["beta"] * v - friction_force(v) - wall_force(x)
+    return net / P["mass"]
+
+
+def plant_rhs(
+    x, v, p1, p2, mode1, mode2, leak1, leak2, prog: Program | None = None
+) -> tuple[sp.Expr, ...]:
+    """Time derivative of the plant state (x, v, p1, p2) with the valve modes held.
+
+    With ``prog`` the chamber flows are bound as intermediates ``mdot1``, ``mdot2``.
+    """
+    prog = prog if prog is not None else Program()
+    V1, V2 = chamber_volumes(x)
+    mdot1 = prog.let("mdot1", chamber_flow(mode1, p1, prog, "1") + leak1)
+    mdot2 = prog.let("mdot2", chamber_flow(mode2, p2, prog, "2") + leak2)
+    return (
+        v,
+        piston_acceleration(x, v, p1, p2),
+        pressure_rate(mdot1, p1, V1, A1 * v),
+        pressure_rate(mdot2, p2, V2, -A2 * v),
+    )
+
+
+def end_stop_projection(x: sp.Expr, v: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+    """Inelastic end stops at x = 0 and x = L: position clamped, velocity into the stop removed."""
+    at_low, at_high = x < 0, x > P["stroke"]
+    x_new = sp.Piecewise((0, at_low), (P["stroke"], at_high), (x, True))
+    v_new = sp.Piecewise(
+        (sp.Piecewise((0, v < 0), (v, True)), at_low),
+        (sp.Piecewise((0, v > 0), (v, True)), at_high),
+        (v, True),
+    )
+    return x_new, v_new
+
