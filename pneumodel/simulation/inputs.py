@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -9,6 +10,7 @@ import sympy as sp
 
 from ..parameters import Gains, Parameters, SimulationSettings
 from ..symbolic import symbols as S
+from ..symbolic.controllers import eso_gains_discrete
 from ..symbolic.impedance import desired_pressures_unclamped
 from .scenarios import Scenario
 
@@ -43,6 +45,20 @@ def resolved_gains(gains: Gains, derived: dict[str, float]) -> dict[str, float]:
     return out
 
 
+@lru_cache(maxsize=None)
+def _eso_gain_evaluator():
+    w, t = sp.symbols("w t", positive=True)
+    return sp.lambdify((w, t), list(eso_gains_discrete(w, t)), modules="math")
+
+
+def run_constants(omega_o: float, sample_time: float) -> dict[str, float]:
+    """Discrete ESO gains for this run (NaN when the controller has no ESO)."""
+    if not math.isfinite(omega_o):
+        return {"eso_l1": float("nan"), "eso_l2": float("nan")}
+    l1, l2 = _eso_gain_evaluator()(omega_o, sample_time)
+    return {"eso_l1": float(l1), "eso_l2": float(l2)}
+
+
 def parameter_vector(
     parameters: Parameters, gains: Gains, settings: SimulationSettings, scenario: Scenario
 ) -> np.ndarray:
@@ -51,6 +67,7 @@ def parameter_vector(
     values = {**parameters.as_dict(), **derived, **resolved_gains(gains, derived)}
     values["sample_time"] = settings.sample_time
     values["wall_on"] = 1.0 if scenario.wall else 0.0
+    values.update(run_constants(values["omega_o"], settings.sample_time))
     return np.array([values[s.name] for s in S.PARAMETER_VECTOR], dtype=float)
 
 

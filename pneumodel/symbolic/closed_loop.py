@@ -60,7 +60,7 @@ def controller_sample(
         for i, (z1, z2, ue, p, b_hat) in enumerate(
             ((z11, z21, ue1, p1, S.b_hat1), (z12, z22, ue2, p2, S.b_hat2)), start=1
         ):
-            z1n, z2n = eso_update(z1, z2, ue, p, b_hat, S.omega_o, S.T_s)
+            z1n, z2n = eso_update(z1, z2, ue, p, b_hat, S.eso_l1, S.eso_l2, S.T_s)
             z += [prog.let(f"z1_{i}_next", z1n), prog.let(f"z2_{i}_next", z2n)]
         z11n, z21n, z12n, z22n = z
         if controller == "adrc":

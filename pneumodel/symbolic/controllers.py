@@ -32,7 +32,7 @@ def eso_gains_discrete(omega_o, t_s) -> tuple[sp.Expr, sp.Expr]:
     return 1 - beta**2, (1 - beta) ** 2 / t_s
 
 
-def eso_update(z1, z2, u_prev, y, b_hat, omega_o, t_s) -> tuple[sp.Expr, sp.Expr]:
+def eso_update(z1, z2, u_prev, y, b_hat, l1, l2, t_s) -> tuple[sp.Expr, sp.Expr]:
     """One sample of the discrete linear ESO (34): predict with the ZOH model, correct with y.
 
     Parameters
@@ -40,9 +40,9 @@ def eso_update(z1, z2, u_prev, y, b_hat, omega_o, t_s) -> tuple[sp.Expr, sp.Expr
     z1, z2 : ESO states after the previous sample (pressure [Pa], total disturbance [Pa/s]).
     u_prev : input held over the previous sample [kg/s].
     y : measured chamber pressure at this sample [Pa].
-    b_hat : input gain estimate [Pa/kg]. omega_o : observer bandwidth [rad/s]. t_s : period [s].
+    b_hat : input gain estimate [Pa/kg]. l1, l2 : observer gains (``eso_gains_discrete``,
+    computed once per run). t_s : period [s].
     """
-    l1, l2 = eso_gains_discrete(omega_o, t_s)
     z1_pred = z1 + t_s * (z2 + b_hat * u_prev)
     innovation = y - z1_pred
     return z1_pred + l1 * innovation, z2 + l2 * innovation

@@ -10,7 +10,7 @@ import sympy as sp
 
 from .program import Program
 from .symbols import (
-    A1, A2, Ap, C1, C2, P, P_cr, inv_k, kRT, km1_k, psi_lin, wall_on,
+    A1, A2, Ap, C1, C2, P, P_cr, kRT, km1_k, psi_lin, wall_on,
     FLOW_LINEAR_RATIO,
 )
 
@@ -33,25 +33,44 @@ def chamber_volumes(x: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
     return A1 * (x + P["x_inact"]), A2 * (P["stroke"] - x + P["x_inact"])
 
 
-def _psi(r: sp.Expr) -> sp.Expr:
-    """Flow function of the pressure ratio r = P_down/P_up in [0, 1] (24), regularised at 1."""
-    subsonic = C2 * r**inv_k * sp.sqrt(1 - r**km1_k)
+def _psi(r: sp.Expr, prog: Program | None = None, tag: str = "") -> sp.Expr:
+    """Flow function of the pressure ratio r = P_down/P_up in [0, 1] (24), regularised at 1.
+
+    Uses r^(1/k) = r / r^((k-1)/k) (an exact identity, checked in derivations/) so that the hot
+    loop evaluates one pow() per flow; with ``prog`` the power is bound as ``ratio_pow{tag}``
+    so that sympy cannot merge it back into two powers.
+    """
+    y = r**km1_k
+    if prog is not None:
+        y = prog.let(f"ratio_pow{tag}", y)
+    subsonic = C2 * r / y * sp.sqrt(1 - y)
     linear = psi_lin * (1 - r) / (1 - FLOW_LINEAR_RATIO)
     return sp.Piecewise((C1, r <= P_cr), (subsonic, r <= FLOW_LINEAR_RATIO), (linear, True))
 
 
-def orifice_flow(p_a: sp.Expr, p_b: sp.Expr) -> sp.Expr:
+def subsonic_flow_function(r: sp.Expr) -> sp.Expr:
+    """The subsonic branch of (24) as printed: C2 r^(1/k) sqrt(1 - r^((k-1)/k))."""
+    k = P["k_gas"]
+    return C2 * r ** (1 / k) * sp.sqrt(1 - r ** ((k - 1) / k))
+
+
+def orifice_flow(p_a: sp.Expr, p_b: sp.Expr, prog: Program | None = None, tag: str = "") -> sp.Expr:
     """Signed mass flow [kg/s] from port a to port b through one open valve, (24)-(25).
 
     For ``p_a >= p_b`` this is q_m(p_a, p_b) of (24); for ``p_a < p_b`` the flow reverses,
-    ``-q_m(p_b, p_a)``, so the law is antisymmetric and zero at equal pressures.
+    ``-q_m(p_b, p_a)``, so the law is antisymmetric and zero at equal pressures. With ``prog``
+    the upstream pressure and the ratio are bound as intermediates.
     """
     forward = p_a >= p_b
     p_up = sp.Piecewise((p_a, forward), (p_b, True))
     p_down = sp.Piecewise((p_b, forward), (p_a, True))
     direction = sp.Piecewise((1, forward), (-1, True))
+    ratio = p_down / p_up
+    if prog is not None:
+        p_up = prog.let(f"p_up{tag}", p_up)
+        ratio = prog.let(f"ratio{tag}", p_down / p_up)
     return direction * P["c_f"] * P["a_valve"] * p_up / sp.sqrt(P["temperature"]) * _psi(
-        p_down / p_up
+        ratio, prog, tag
     )
 
 
@@ -77,7 +96,7 @@ def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: st
     port_a, port_b = valve_ports(mode, p)
     if prog is not None:
         port_a, port_b = prog.let(f"port_a{tag}", port_a), prog.let(f"port_b{tag}", port_b)
-    return mode * orifice_flow(port_a, port_b)
+    return mode * orifice_flow(port_a, port_b, prog, tag)
 
 
 def pressure_rate(mdot: sp.Expr, p: sp.Expr, volume: sp.Expr, dvolume: sp.Expr) -> sp.Expr:

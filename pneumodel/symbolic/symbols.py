@@ -37,8 +37,8 @@ P = PRIMITIVE  # short alias used in the model modules
 #: linear segment matches value at FLOW_LINEAR_RATIO and goes to zero at ratio 1.
 FLOW_LINEAR_RATIO = sp.Rational(999, 1000)
 
-A1, A2, Ap, kRT, C1, C2, P_cr, inv_k, km1_k, psi_lin, b_min1, b_min2, p_avg = _syms(
-    "A1 A2 Ap kRT C1 C2 P_cr inv_k km1_k psi_lin b_min1 b_min2 p_avg", **_pos
+A1, A2, Ap, kRT, C1, C2, P_cr, km1_k, psi_lin, b_min1, b_min2, p_avg = _syms(
+    "A1 A2 Ap kRT C1 C2 P_cr km1_k psi_lin b_min1 b_min2 p_avg", **_pos
 )
 _k = P["k_gas"]
 DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
@@ -49,7 +49,6 @@ DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     C1: sp.sqrt(_k / P["r_gas"] * (2 / (_k + 1)) ** ((_k + 1) / (_k - 1))),
     C2: sp.sqrt(2 * _k / (P["r_gas"] * (_k - 1))),
     P_cr: (2 / (_k + 1)) ** (_k / (_k - 1)),
-    inv_k: 1 / _k,
     km1_k: (_k - 1) / _k,
     psi_lin: sp.sqrt(2 * _k / (P["r_gas"] * (_k - 1)))
     * FLOW_LINEAR_RATIO ** (1 / _k)
@@ -77,10 +76,15 @@ T_s = sp.Symbol("sample_time", **_pos)
 wall_on = sp.Symbol("wall_on", nonnegative=True, real=True)  # 1 with the wall, 0 without
 SETTINGS: dict[str, sp.Symbol] = {s.name: s for s in (T_s, wall_on)}
 
+# --- run constants: functions of gains and settings, computed once per run -----------------------
+# Discrete ESO gains (see controllers.eso_gains_discrete, which defines them).
+eso_l1, eso_l2 = _syms("eso_l1 eso_l2", **_real)
+RUN_CONSTANTS: dict[str, sp.Symbol] = {s.name: s for s in (eso_l1, eso_l2)}
+
 #: Order of the numeric parameter vector that every generated function takes.
 PARAMETER_VECTOR: tuple[sp.Symbol, ...] = (
     tuple(PRIMITIVE.values()) + tuple(DERIVED.values()) + tuple(GAINS.values())
-    + tuple(SETTINGS.values())
+    + tuple(SETTINGS.values()) + tuple(RUN_CONSTANTS.values())
 )
 
 # --- states and inputs ---------------------------------------------------------------------------

@@ -1,0 +1,127 @@
+"""Performance metrics of a closed-loop run, accumulated chunk by chunk (SPEC section 7).
+
+Integrals are sums over controller samples times T_s: u and the valve states are held over a
+sample (zero-order hold), so for them the sum is exact; for x - x_d it is the rectangle rule
+at the controller rate (T_s = 1 us against millisecond dynamics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .codegen.functions import RECORD_NAMES
+
+_IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
+
+#: Window of the thesis's steady-state error (Figure 23) [s].
+SSE_WINDOW: tuple[float, float] = (0.45, 0.6)
+#: Settling band as a fraction of the step size (thesis: 0.0184 s for the nominal impedance).
+SETTLING_BAND = 0.10
+
+
+def valve_states(mode1: np.ndarray, mode2: np.ndarray) -> np.ndarray:
+    """On/off states of V1 (supply->1), V2 (1->atm), V3 (supply->2), V4 (2->atm): 4 x n bool."""
+    return np.vstack([mode1 > 0.5, mode1 < -0.5, mode2 > 0.5, mode2 < -0.5])
+
+
+@dataclass
+class MetricsAccumulator:
+    """Streams record chunks (rows as in ``RECORD_NAMES``) into the SPEC metrics.
+
+    Parameters
+    ----------
+    sample_time : s. duration : s. x0 : initial position [m].
+    reference_steps : (start time [s], x_d [m]) of each reference step.
+    """
+
+    sample_time: float
+    duration: float
+    x0: float
+    reference_steps: tuple[tuple[float, float], ...]
+    _iae: float = 0.0
+    _effort: float = 0.0
+    _sq_err: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    _n: int = 0
+    _sse_sum: float = 0.0
+    _sse_n: int = 0
+    _excitations: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=np.int64))
+    _last_valves: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=bool))
+    _last_outside: list = field(default_factory=list)
+    _ever_inside: list = field(default_factory=list)
+    _max_wall_force: float = 0.0
+
+    def __post_init__(self) -> None:
+        n = len(self.reference_steps)
+        self._last_outside = [None] * n
+        self._ever_inside = [False] * n
+
+    def update(self, k0: int, records: np.ndarray) -> None:
+        """Add samples k0 .. k0 + records.shape[1] - 1."""
+        ts = self.sample_time
+        n = records.shape[1]
+        t = (k0 + np.arange(n)) * ts
+        x, xd = records[_IDX["x"]], records[_IDX["x_d"]]
+        err = x - xd
+        self._iae += float(np.sum(np.abs(err))) * ts
+        self._effort += float(np.sum(np.abs(records[_IDX["u1"]]) + np.abs(records[_IDX["u2"]]))) * ts
+        self._sq_err += [
+            float(np.sum((records[_IDX["p1"]] - records[_IDX["p1_d"]]) ** 2)),
+            float(np.sum((records[_IDX["p2"]] - records[_IDX["p2_d"]]) ** 2)),
+        ]
+        self._n += n
+        win = (t >= SSE_WINDOW[0]) & (t < SSE_WINDOW[1])
+        self._sse_sum += float(np.sum(err[win]))
+        self._sse_n += int(np.count_nonzero(win))
+
+        valves = valve_states(records[_IDX["mode1"]], records[_IDX["mode2"]])
+        previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
+        self._excitations += np.count_nonzero(valves & ~previous, axis=1)
+        self._last_valves = valves[:, -1].copy()
+
+        f_l = records[_IDX["f_l"]]
+        self._max_wall_force = max(self._max_wall_force, float(np.max(f_l, initial=0.0)))
+
+        starts = [s for s, _ in self.reference_steps] + [np.inf]
+        previous_target = self.x0
+        for j, (start, target) in enumerate(self.reference_steps):
+            band = SETTLING_BAND * abs(target - previous_target)
+            previous_target = target
+            sel = (t >= start) & (t < starts[j + 1])
+            if not np.any(sel):
+                continue
+            outside = np.abs(x[sel] - target) > band
+            if np.any(outside):
+                self._last_outside[j] = float(t[sel][np.nonzero(outside)[0][-1]])
+            if not np.all(outside):
+                self._ever_inside[j] = True
+
+    def settling_times(self) -> list[float | None]:
+        """Per step: time after the step start at which x enters the +-10 % band for good."""
+        out: list[float | None] = []
+        ends = [s for s, _ in self.reference_steps[1:]] + [self.duration]
+        for j, (start, _) in enumerate(self.reference_steps):
+            last = self._last_outside[j]
+            if last is None:
+                out.append(0.0)
+            elif last + self.sample_time >= ends[j] - 0.5 * self.sample_time:
+                out.append(None)  # still outside at the end of the step
+            else:
+                out.append(last + self.sample_time - start)
+        return out
+
+    def result(self) -> dict:
+        """The metrics as a JSON-ready dict (SI units)."""
+        exc = [int(e) for e in self._excitations]
+        return {
+            "sse_position_m": self._sse_sum / self._sse_n if self._sse_n else None,
+            "iae_position_m_s": self._iae,
+            "valve_excitations": exc,
+            "chamber1_excitations": exc[0] + exc[1],
+            "switches_per_second": sum(exc) / self.duration,
+            "control_effort": self._effort,
+            "rms_pressure_error_pa": [float(np.sqrt(v / self._n)) for v in self._sq_err],
+            "settling_time_s": self.settling_times(),
+            "max_wall_force_n": self._max_wall_force,
+        }

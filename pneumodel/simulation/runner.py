@@ -1,0 +1,170 @@
+"""Run one controller in one scenario: chunked compiled loop, failure detection, metrics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import numpy as np
+
+from .. import __version__
+from ..codegen.compile import NativeCaller, build
+from ..codegen.functions import RECORD_NAMES, STATE_NAMES, ModelOptions, chunk_function, model_fingerprint
+from ..metrics import MetricsAccumulator
+from ..parameters import Preset, load_preset
+from .inputs import initial_state, parameter_vector, sample_inputs
+from .scenarios import Scenario, get_scenario
+
+#: Samples per call of the compiled loop: large enough to amortise the call, small enough that
+#: building the mapaccum graph stays cheap (its cost grows with the length).
+CHUNK = 10_000
+#: At most this many rows go to trajectory.csv (the figure uses the same decimation).
+MAX_TRAJECTORY_ROWS = 20_000
+_IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
+
+
+class SimulationFailure(RuntimeError):
+    """The run produced NaN/inf or left physical bounds; carries the time and the state."""
+
+    def __init__(self, t: float, state: Mapping[str, float], reason: str) -> None:
+        self.t, self.state, self.reason = t, dict(state), reason
+        values = ", ".join(f"{k}={v:.6g}" for k, v in self.state.items())
+        super().__init__(f"simulation failed at t = {t:.7f} s ({reason}): {values}")
+
+
+@dataclass
+class SimulationResult:
+    """Everything one run produced. ``trajectory`` maps column name -> decimated array."""
+
+    controller: str
+    scenario: Scenario
+    preset: Preset
+    refine: int
+    metrics: dict
+    trajectory: dict[str, np.ndarray]
+    valve_events: dict[str, np.ndarray]
+    backend: str
+    model_hash: str
+    wall_time_s: float
+    info: dict = field(default_factory=dict)
+
+
+def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float) -> None:
+    x, v, p1, p2 = (records[_IDX[n]] for n in ("x", "v", "p1", "p2"))
+    bad = ~np.all(np.isfinite(records), axis=0)
+    reasons = [(bad, "non-finite value")]
+    reasons += [((x < 0) | (x > stroke), "position outside [0, stroke]")]
+    reasons += [((p1 <= 0) | (p2 <= 0), "non-positive chamber pressure")]
+    reasons += [((p1 > p_max) | (p2 > p_max), "chamber pressure above 100 p_supply")]
+    first = None
+    for mask, why in reasons:
+        idx = np.flatnonzero(mask)
+        if idx.size and (first is None or idx[0] < first[0]):
+            first = (int(idx[0]), why)
+    if first is not None:
+        i, why = first
+        state = {n: float(records[_IDX[n], i]) for n in ("x", "v", "p1", "p2")}
+        raise SimulationFailure((k0 + i) * ts, state, why)
+
+
+def simulate(
+    controller: str,
+    scenario: str | Scenario,
+    preset: Preset | None = None,
+    params: Mapping[str, float] | None = None,
+    gains: Mapping[str, float | str] | None = None,
+    settings: Mapping[str, object] | None = None,
+    refine: int = 1,
+    compiled: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> SimulationResult:
+    """Simulate the sampled-data closed loop.
+
+    Parameters
+    ----------
+    controller : "adrc", "smc" or "eso-smc".
+    scenario : a scenario name of :data:`~pneumodel.simulation.scenarios.SCENARIOS` or object.
+    preset : base configuration (default: the thesis preset).
+    params, gains, settings : overrides (validated); ``params`` wins over the scenario's own.
+    refine : multiplies the RK4 substeps per sample (plant resolution) at fixed T_s.
+    compiled : use the compiled C loop (True) or the casadi VM (False).
+    progress : called as ``progress(samples_done, samples_total)`` after each chunk.
+
+    Raises
+    ------
+    InputError on bad input; SimulationFailure on NaN/inf or a state out of physical bounds.
+    """
+    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    base = preset if preset is not None else load_preset()
+    if not isinstance(refine, int) or refine < 1 or refine > 64:
+        from ..parameters import InputError
+
+        raise InputError(f"refine = {refine}: allowed range [1, 64] (integer)")
+    merged_params = {**dict(sc.parameter_overrides), **(params or {})}
+    cfg = base.with_overrides(controller, merged_params, gains, settings)
+    sim = cfg.simulation
+    options = ModelOptions(controller, sim.eso_input, sim.impedance_form, sim.substeps * refine)
+    fingerprint = model_fingerprint(options)
+    built = build(chunk_function(options, CHUNK), fingerprint, compiled=compiled)
+    if built.path is not None:
+        fn = NativeCaller(built.function, built.path)
+    else:
+        vm = built.function
+
+        def fn(*args):
+            return [np.asarray(o) for o in vm(*args)]
+
+    ts = sim.sample_time
+    n_samples = int(round(sc.duration / ts))
+    p = parameter_vector(cfg.parameters, cfg.gains[controller], sim, sc)
+    X = initial_state(cfg.parameters, sc)
+    acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps)
+    stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
+    kept: list[np.ndarray] = []
+    events_k: list[np.ndarray] = []
+    events_modes: list[np.ndarray] = []
+    last_modes = np.zeros(2)
+    stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
+
+    start = time.perf_counter()
+    for k0 in range(0, n_samples, CHUNK):
+        n_valid = min(CHUNK, n_samples - k0)
+        t = (k0 + np.arange(CHUNK)) * ts
+        X_end, R = fn(X, sample_inputs(sc, t), p)
+        R = np.asarray(R)[:, :n_valid]
+        _check_chunk(R, k0, ts, stroke, p_max)
+        acc.update(k0, R)
+        first = (-k0) % stride
+        kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
+        modes = R[[_IDX["mode1"], _IDX["mode2"]]]
+        change = np.any(modes != np.hstack([last_modes[:, None], modes[:, :-1]]), axis=0)
+        idx = np.flatnonzero(change)
+        events_k.append(k0 + idx)
+        events_modes.append(modes[:, idx])
+        last_modes = modes[:, -1].copy()
+        X = np.asarray(X_end).ravel()
+        if n_valid == CHUNK and not np.all(np.isfinite(X)):
+            state = dict(zip(STATE_NAMES[:4], map(float, X[:4])))
+            raise SimulationFailure((k0 + CHUNK) * ts, state, "non-finite value")
+        if progress is not None:
+            progress(k0 + n_valid, n_samples)
+    wall = time.perf_counter() - start
+
+    traj_arr = np.hstack(kept)
+    trajectory = {"t": traj_arr[0]}
+    trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(RECORD_NAMES)})
+    ek = np.concatenate(events_k)
+    em = np.hstack(events_modes)
+    metrics = acc.result()
+    metrics["wall_time_s"] = wall
+    return SimulationResult(
+        controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
+        trajectory=trajectory,
+        valve_events={"t": ek * ts, "mode1": em[0], "mode2": em[1]},
+        backend=built.origin if built.origin == "vm" else "compiled",
+        model_hash=fingerprint, wall_time_s=wall,
+        info={"build": built.origin, "substeps": options.substeps, "samples": n_samples,
+              "pneumodel": __version__},
+    )
