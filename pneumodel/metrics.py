@@ -125,3 +125,36 @@ class MetricsAccumulator:
             "settling_time_s": self.settling_times(),
             "max_wall_force_n": self._max_wall_force,
         }
+
+
+def target_settling_time(m: float, b: float, k: float, band: float = SETTLING_BAND) -> float:
+    """Settling time [s] of the unit step response of m e'' + b e' + k e = 0 into +-band.
+
+    This is the closed loop with perfect pressure tracking (the target impedance): thesis
+    0.0184 s for (0.1 kg, 500 N s/m, 6.25e4 N/m) and 0.0409 s for the varied parameters. The
+    step response y(t) = 1 - e(t) is evaluated in closed form on a fine grid; the last exit
+    from the band is refined by bisection.
+    """
+    wn = np.sqrt(k / m)
+    zeta = b / (2 * np.sqrt(k * m))
+
+    def err(t):
+        t = np.asarray(t, dtype=float)
+        if np.isclose(zeta, 1.0):
+            return (1 + wn * t) * np.exp(-wn * t)
+        if zeta > 1:
+            s1 = -wn * (zeta - np.sqrt(zeta**2 - 1))
+            s2 = -wn * (zeta + np.sqrt(zeta**2 - 1))
+            return (s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s2 - s1)
+        wd = wn * np.sqrt(1 - zeta**2)
+        return np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta * wn / wd * np.sin(wd * t))
+
+    horizon = 20.0 / (zeta * wn) if zeta < 1 else 20.0 * b / k + 20.0 / wn
+    t = np.linspace(0.0, horizon, 200_001)
+    outside = np.abs(err(t)) > band
+    last = int(np.flatnonzero(outside)[-1])
+    lo, hi = t[last], t[last + 1]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if abs(err(mid)) > band else (lo, mid)
+    return float(hi)

@@ -12,7 +12,7 @@ import numpy as np
 from .. import __version__
 from ..codegen.compile import NativeCaller, build
 from ..codegen.functions import RECORD_NAMES, STATE_NAMES, ModelOptions, chunk_function, model_fingerprint
-from ..metrics import MetricsAccumulator
+from ..metrics import MetricsAccumulator, valve_states
 from ..parameters import Preset, load_preset
 from .inputs import initial_state, parameter_vector, sample_inputs
 from .scenarios import Scenario, get_scenario
@@ -22,6 +22,8 @@ from .scenarios import Scenario, get_scenario
 CHUNK = 10_000
 #: At most this many rows go to trajectory.csv (the figure uses the same decimation).
 MAX_TRAJECTORY_ROWS = 20_000
+#: Width of the bins over which the fraction of time each valve is open is reported [s].
+DUTY_BIN = 1e-3
 _IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
 
 
@@ -44,7 +46,7 @@ class SimulationResult:
     refine: int
     metrics: dict
     trajectory: dict[str, np.ndarray]
-    valve_events: dict[str, np.ndarray]
+    valve_duty: dict[str, np.ndarray]
     backend: str
     model_hash: str
     wall_time_s: float
@@ -123,9 +125,9 @@ def simulate(
     acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps)
     stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
     kept: list[np.ndarray] = []
-    events_k: list[np.ndarray] = []
-    events_modes: list[np.ndarray] = []
-    last_modes = np.zeros(2)
+    n_bins = int(math.ceil(n_samples * ts / DUTY_BIN - 1e-9))
+    duty = np.zeros((4, n_bins))
+    bin_count = np.zeros(n_bins)
     stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
 
     start = time.perf_counter()
@@ -138,12 +140,11 @@ def simulate(
         acc.update(k0, R)
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
-        modes = R[[_IDX["mode1"], _IDX["mode2"]]]
-        change = np.any(modes != np.hstack([last_modes[:, None], modes[:, :-1]]), axis=0)
-        idx = np.flatnonzero(change)
-        events_k.append(k0 + idx)
-        events_modes.append(modes[:, idx])
-        last_modes = modes[:, -1].copy()
+        bins = np.minimum(((k0 + np.arange(n_valid)) * ts / DUTY_BIN).astype(np.int64), n_bins - 1)
+        states = valve_states(R[_IDX["mode1"]], R[_IDX["mode2"]])
+        for j in range(4):
+            duty[j] += np.bincount(bins, weights=states[j], minlength=n_bins)
+        bin_count += np.bincount(bins, minlength=n_bins)
         X = np.asarray(X_end).ravel()
         if n_valid == CHUNK and not np.all(np.isfinite(X)):
             state = dict(zip(STATE_NAMES[:4], map(float, X[:4])))
@@ -155,14 +156,14 @@ def simulate(
     traj_arr = np.hstack(kept)
     trajectory = {"t": traj_arr[0]}
     trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(RECORD_NAMES)})
-    ek = np.concatenate(events_k)
-    em = np.hstack(events_modes)
+    duty /= np.maximum(bin_count, 1)
     metrics = acc.result()
     metrics["wall_time_s"] = wall
     return SimulationResult(
         controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
         trajectory=trajectory,
-        valve_events={"t": ek * ts, "mode1": em[0], "mode2": em[1]},
+        valve_duty={"t": (np.arange(n_bins) + 0.5) * DUTY_BIN,
+                    **{f"v{j + 1}": duty[j] for j in range(4)}},
         backend=built.origin if built.origin == "vm" else "compiled",
         model_hash=fingerprint, wall_time_s=wall,
         info={"build": built.origin, "substeps": options.substeps, "samples": n_samples,

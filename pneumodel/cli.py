@@ -1,0 +1,191 @@
+"""Command-line interface: ``pneumodel derive | simulate``.
+
+Errors in the input print one line naming the field and its allowed range and exit with 2;
+a run that diverges or leaves physical bounds prints the time and state and exits with 1.
+Neither writes any output file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) instead of usage + message."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _interactive() -> bool:
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    from .simulation.scenarios import SCENARIOS
+
+    parser = _Parser(prog="pneumodel", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="store_true", help="print versions and exit")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    d = sub.add_parser("derive", help="re-derive the model, write the record, build the code")
+    d.add_argument("--derivations-dir", type=Path, default=None,
+                   help="folder with the NN_*.py derivation scripts (default: ./derivations)")
+    d.add_argument("--no-build", action="store_true", help="skip building the compiled code")
+
+    s = sub.add_parser("simulate", help="simulate one controller in one scenario")
+    s.add_argument("--controller", required=True, choices=CONTROLLERS)
+    s.add_argument("--scenario", required=True, choices=tuple(SCENARIOS))
+    s.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: runs/CONTROLLER-SCENARIO)")
+    s.add_argument("--refine", type=int, default=1,
+                   help="multiply the RK4 substeps per sample by K at fixed T_s (default 1)")
+    s.add_argument("--sample-time", type=float, default=None, help="controller period T_s [s]")
+    s.add_argument("--substeps", type=int, default=None, help="RK4 plant steps per sample")
+    s.add_argument("--eso-input", choices=ESO_INPUTS, default=None,
+                   help="what the ESO is fed: commanded u (thesis) or delivered valve flow")
+    s.add_argument("--impedance-form", choices=IMPEDANCE_FORMS, default=None,
+                   help="sign of F_L in the impedance target (27): printed (+F_L) or passive")
+    s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a gain of the chosen controller (repeatable)")
+    s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a plant/impedance parameter, SI units (repeatable)")
+    s.add_argument("--preset", type=Path, default=None, help="preset TOML (default: thesis)")
+    s.add_argument("--vm", action="store_true", help="use the casadi VM instead of compiled C")
+    return parser
+
+
+def _versions() -> str:
+    from .report.outputs import versions
+
+    return " ".join(f"{k} {v}" for k, v in versions().items())
+
+
+def _cmd_derive(args: argparse.Namespace) -> int:
+    from .codegen.compile import build, compiler
+    from .codegen.functions import ModelOptions, chunk_function, model_fingerprint
+    from .derive import RECORD_NAME, find_derivations_dir, render_record, run_derivations, write_if_changed
+    from .parameters import load_preset
+    from .simulation.runner import CHUNK
+
+    directory = find_derivations_dir(args.derivations_dir)
+    if directory is None:
+        if args.derivations_dir is not None:
+            raise InputError(f"--derivations-dir {args.derivations_dir}: no NN_*.py scripts there")
+        print("derivations: no derivations/ folder found (run from the source tree); skipped")
+    else:
+        derivations = run_derivations(directory)
+        failed = [d.title for d in derivations if not d.passed]
+        n_checks = sum(len(d.checks) for d in derivations)
+        changed = write_if_changed(directory / RECORD_NAME, render_record(derivations))
+        state = "rewritten" if changed else "unchanged"
+        print(f"derivations: {len(derivations)} derived, {n_checks} symbolic checks, "
+              f"record {directory / RECORD_NAME} {state}")
+        if failed:
+            print(f"pneumodel: error: derivation checks failed: {'; '.join(failed)}", file=sys.stderr)
+            return 1
+    if args.no_build:
+        return 0
+    sim = load_preset().simulation
+    cc = compiler()
+    print(f"compiler: {cc[1] if cc else 'none (casadi VM fallback)'}")
+    for controller in CONTROLLERS:
+        options = ModelOptions(controller, sim.eso_input, sim.impedance_form, sim.substeps)
+        result = build(chunk_function(options, CHUNK), model_fingerprint(options))
+        where = {"cache": "from cache", "compiled": "compiled", "vm": "casadi VM (not compiled)"}
+        print(f"  {options.tag():36s} {where[result.origin]:12s} {result.path or ''}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .parameters import load_preset
+    from .report.outputs import write_run
+    from .simulation.runner import SimulationFailure, simulate
+
+    params = dict(parse_assignment("--param", a) for a in args.param)
+    gains = dict(parse_assignment("--gain", a) for a in args.gain)
+    for name, value in params.items():
+        if isinstance(value, str):
+            raise InputError(f"--param {name}: '{value}' is not a number")
+    settings = {k: v for k, v in (("sample_time", args.sample_time), ("substeps", args.substeps),
+                                  ("eso_input", args.eso_input),
+                                  ("impedance_form", args.impedance_form)) if v is not None}
+    preset = load_preset(args.preset)
+    out = args.out or Path("runs") / f"{args.controller}-{args.scenario}"
+
+    progress_cb, progress = None, None
+    if _interactive():
+        from rich.progress import BarColumn, Progress, TimeRemainingColumn
+
+        progress = Progress("[progress.description]{task.description}", BarColumn(),
+                            "{task.percentage:>3.0f}%", TimeRemainingColumn(), transient=True)
+        task = progress.add_task(f"{args.controller} / {args.scenario}", total=1.0)
+        progress.start()
+
+        def progress_cb(done: int, total: int) -> None:
+            progress.update(task, completed=done / total)
+    try:
+        result = simulate(args.controller, args.scenario, preset, params, gains, settings,
+                          refine=args.refine, compiled=not args.vm, progress=progress_cb)
+    except SimulationFailure as exc:
+        print(f"pneumodel: {exc}; no results written", file=sys.stderr)
+        return 1
+    finally:
+        if progress is not None:
+            progress.stop()
+    paths = write_run(result, out)
+    _print_summary(result, paths)
+    return 0
+
+
+def _print_summary(result, paths) -> None:
+    from rich.console import Console
+    from rich.table import Table
+    from rich.text import Text
+
+    m = result.metrics
+    table = Table(title=f"{result.controller} / {result.scenario.name}", show_header=True)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    settle = ", ".join("—" if s is None else f"{s:.4f}" for s in m["settling_time_s"])
+    rows = [
+        ("mean position error 0.45–0.6 s [m]", f"{m['sse_position_m']:.3e}"),
+        ("IAE of x − x_d [m s]", f"{m['iae_position_m_s']:.4e}"),
+        ("valve on-switches V1..V4", " ".join(str(e) for e in m["valve_excitations"])),
+        ("switches per second [1/s]", f"{m['switches_per_second']:.4g}"),
+        ("control effort ∫|u1|+|u2| dt [kg]", f"{m['control_effort']:.4g}"),
+        ("RMS pressure error ch1, ch2 [Pa]",
+         " ".join(f"{v:.4g}" for v in m["rms_pressure_error_pa"])),
+        ("settling time per step [s]", settle),
+        ("simulation wall time [s]", f"{m['wall_time_s']:.3f} ({result.backend})"),
+    ]
+    for r in rows:
+        table.add_row(*(Text(c) for c in r))  # Text: "[m]" is a unit, not rich markup
+    console = Console(highlight=False)
+    console.print(table)
+    console.print(Text(f"wrote {paths['metrics']}, {paths['trajectory']}, {paths['figure']}"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pneumodel`` console script; returns the exit code."""
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        print(_versions())
+        return 0
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        if args.command == "derive":
+            return _cmd_derive(args)
+        return _cmd_simulate(args)
+    except InputError as exc:
+        print(f"pneumodel: error: {exc}", file=sys.stderr)
+        return 2

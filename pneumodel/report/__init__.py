@@ -1,0 +1,1 @@
+"""Result files (:mod:`.outputs`) and engineering figures (:mod:`.figures`)."""

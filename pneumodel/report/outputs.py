@@ -1,0 +1,106 @@
+"""metrics.json and trajectory.csv (SPEC section 7), written atomically and reproducibly."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+
+import casadi
+import numpy as np
+import sympy
+
+from .. import __version__
+from ..codegen.functions import SCHEME_VERSION
+from ..simulation.runner import SimulationResult
+
+#: Columns of trajectory.csv in order; ESO columns only for controllers with an ESO.
+TRAJECTORY_COLUMNS = ("t", "x", "x_d", "v", "p1", "p2", "p1_d", "p2_d", "f_l", "u1", "u2",
+                      "k1", "k2", "k3", "k4")
+ESO_COLUMNS = ("z1_1", "z2_1", "z1_2", "z2_2")
+
+
+def versions() -> dict[str, str]:
+    return {"pneumodel": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+            "sympy": sympy.__version__, "python": platform.python_version()}
+
+
+def metrics_document(result: SimulationResult) -> dict:
+    """The content of metrics.json: identification, inputs, settings, metrics, provenance."""
+    cfg = result.preset
+    sim = cfg.simulation
+    doc = {
+        "controller": result.controller,
+        "scenario": result.scenario.name,
+        "gains": cfg.gains[result.controller].as_dict(),
+        "parameters": cfg.parameters.as_dict(),
+        "sample_time_s": sim.sample_time,
+        "settings": {
+            "integrator": "RK4 (classical), zero-order hold on valve modes over each sample",
+            "substeps_per_sample": result.info["substeps"],
+            "refine": result.refine,
+            "eso_input": sim.eso_input,
+            "eso_discretization": "exact ZOH current observer, poles at exp(-omega_o T_s)",
+            "impedance_form": sim.impedance_form,
+            "duration_s": result.scenario.duration,
+            "samples": result.info["samples"],
+            "preset": cfg.source,
+        },
+    }
+    doc.update(result.metrics)
+    doc["backend"] = result.backend
+    doc["model_hash"] = result.model_hash
+    doc["scheme"] = SCHEME_VERSION
+    doc["versions"] = versions()
+    return doc
+
+
+def trajectory_table(result: SimulationResult) -> tuple[list[str], np.ndarray]:
+    """Header and rows (decimated samples) of trajectory.csv."""
+    tr = result.trajectory
+    m1, m2 = tr["mode1"], tr["mode2"]
+    cols = {**{k: tr[k] for k in TRAJECTORY_COLUMNS[:11]},
+            "k1": (m1 > 0.5) * 1.0, "k2": (m1 < -0.5) * 1.0,
+            "k3": (m2 > 0.5) * 1.0, "k4": (m2 < -0.5) * 1.0}
+    names = list(TRAJECTORY_COLUMNS)
+    if result.controller in ("adrc", "eso-smc"):
+        cols.update({k: tr[k] for k in ESO_COLUMNS})
+        names += list(ESO_COLUMNS)
+    return names, np.column_stack([cols[n] for n in names])
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_metrics(result: SimulationResult, path: Path) -> None:
+    _atomic_write(path, json.dumps(metrics_document(result), indent=2, allow_nan=False) + "\n")
+
+
+def write_trajectory(result: SimulationResult, path: Path) -> None:
+    names, rows = trajectory_table(result)
+    lines = [",".join(names)]
+    lines += [",".join(f"{v:.10g}" for v in row) for row in rows]
+    _atomic_write(path, "\n".join(lines) + "\n")
+
+
+def write_run(result: SimulationResult, out_dir: Path) -> dict[str, Path]:
+    """Write trajectory.csv, the figure and metrics.json (last) into ``out_dir``.
+
+    Every file is written under a temporary name and moved into place, so an interrupted run
+    leaves no half-written file under a final name.
+    """
+    from .figures import run_figure
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"trajectory": out_dir / "trajectory.csv", "figure": out_dir / "figure.png",
+             "metrics": out_dir / "metrics.json"}
+    write_trajectory(result, paths["trajectory"])
+    tmp_fig = out_dir / f".figure.{os.getpid()}.tmp.png"
+    run_figure(result, tmp_fig)
+    os.replace(tmp_fig, paths["figure"])
+    write_metrics(result, paths["metrics"])
+    return paths

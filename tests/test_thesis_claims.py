@@ -1,0 +1,108 @@
+"""The qualitative claims of thesis chapter IV, on full 0.6 s runs at T_s = 1 us (SPEC 5).
+
+Tolerances are physical: 0.1 mm for "settles on the step" (the valve quantum at 1 us makes
+pressures chatter by tens of kPa), 0.2 mm for "held at the wall" (the wall spring deflects by
+F/k_obj = 206 N / 2.5e6 N/m = 0.08 mm at full force).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pneumodel.metrics import target_settling_time
+from pneumodel.parameters import CONTROLLERS, load_preset
+from pneumodel.simulation.runner import simulate
+
+pytestmark = pytest.mark.slow
+
+P = load_preset().parameters
+
+
+def _mean(result, key, t0, t1):
+    tr = result.trajectory
+    sel = (tr["t"] >= t0) & (tr["t"] < t1)
+    return float(np.mean(tr[key][sel]))
+
+
+@pytest.mark.parametrize("scenario", ["free", "impedance-variation", "leak"])
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_position_settles_on_each_step(thesis_runs, controller, scenario):
+    """Over the last 10 ms of each step the piston is at rest (peak-to-peak < 10 um) within
+    2 % of the step size of its target (SMC keeps a bias of up to 0.15 mm: the valve quantum
+    makes its relay limit cycle asymmetric, and it has no integrating observer)."""
+    r = thesis_runs[(controller, scenario)]
+    tr = r.trajectory
+    previous = r.scenario.x0
+    for t_end, target in ((0.2, 0.10), (0.4, 0.01), (0.6, 0.03)):
+        sel = (tr["t"] >= t_end - 0.01) & (tr["t"] < t_end)
+        assert abs(np.mean(tr["x"][sel]) - target) < 0.02 * abs(target - previous)
+        assert np.ptp(tr["x"][sel]) < 1e-5
+        previous = target
+
+
+def test_smc_has_the_largest_steady_state_error(thesis_runs):
+    """Thesis: mean error on [0.45, 0.6) s is 4.2e-9 (ADRC), 2.5e-8 (ESO-SMC), -1.7e-7 m (SMC)."""
+    sse = {c: abs(thesis_runs[(c, "free")].metrics["sse_position_m"]) for c in CONTROLLERS}
+    assert sse["smc"] > 3 * max(sse["adrc"], sse["eso-smc"])
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_wall_holds_piston_with_full_pressures(thesis_runs, controller):
+    r = thesis_runs[(controller, "contact")]
+    assert abs(_mean(r, "x", 0.05, 0.2) - P.x_obj) < 2e-4
+    # In contact the desired pressures saturate: chamber 1 at supply, chamber 2 at atmosphere.
+    assert _mean(r, "p1", 0.1, 0.2) > 0.995 * P.p_supply
+    assert _mean(r, "p2", 0.1, 0.2) < 1.005 * P.p_atm
+    # The wall force equals the full actuator force P_s A1 - P_atm (A2 + A_p) = 206 N.
+    assert _mean(r, "f_l", 0.1, 0.2) == pytest.approx(206.4, rel=0.01)
+    assert abs(_mean(r, "x", 0.39, 0.4) - 0.01) < 0.02 * 0.07  # released, back at 0.01 m
+    assert r.metrics["settling_time_s"][0] is None  # never reaches 0.1 m
+
+
+def _leak_shift(result):
+    """Change of the mean position error after the leak (0.55-0.6 s) against before (0.45-0.5 s)."""
+    err = result.trajectory["x"] - result.trajectory["x_d"]
+    t = result.trajectory["t"]
+    after = np.mean(err[(t >= 0.55) & (t < 0.6)])
+    before = np.mean(err[(t >= 0.45) & (t < 0.5)])
+    return float(after - before)
+
+
+def test_leak_smc_keeps_steady_error_observers_do_not(thesis_runs):
+    smc = _leak_shift(thesis_runs[("smc", "leak")])
+    adrc = _leak_shift(thesis_runs[("adrc", "leak")])
+    esmc = _leak_shift(thesis_runs[("eso-smc", "leak")])
+    assert abs(smc) > 5e-6  # thesis: about 0.01 mm
+    assert abs(adrc) < 0.1 * abs(smc)
+    assert abs(esmc) < 0.1 * abs(smc)
+
+
+@pytest.mark.parametrize("scenario", ["free", "contact", "leak"])
+def test_observer_controllers_excite_fewer_valves_than_smc(thesis_runs, scenario):
+    smc = thesis_runs[("smc", scenario)].metrics["chamber1_excitations"]
+    for c in ("adrc", "eso-smc"):
+        assert thesis_runs[(c, scenario)].metrics["chamber1_excitations"] < smc
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_varied_impedance_settles_slower(thesis_runs, controller):
+    free = thesis_runs[(controller, "free")].metrics["settling_time_s"]
+    varied = thesis_runs[(controller, "impedance-variation")].metrics["settling_time_s"]
+    for a, b in zip(free, varied):
+        assert b > 1.3 * a
+
+
+def test_target_impedance_settling_times_match_thesis():
+    assert target_settling_time(0.1, 500.0, 6.25e4) == pytest.approx(0.0182, abs=1e-4)
+    assert target_settling_time(0.02, 1120.0, 6.3125e4) == pytest.approx(0.0408, abs=1e-4)
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_switch_counts_converge_under_plant_refinement(thesis_runs, controller):
+    base = thesis_runs[(controller, "free")].metrics
+    fine = simulate(controller, "free", refine=4).metrics
+    for a, b in zip(base["valve_excitations"], fine["valve_excitations"]):
+        assert abs(b - a) <= 0.05 * a
+    assert fine["iae_position_m_s"] == pytest.approx(base["iae_position_m_s"], rel=0.01)
+    assert fine["control_effort"] == pytest.approx(base["control_effort"], rel=0.05)
