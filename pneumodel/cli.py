@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from .parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
 
@@ -70,7 +70,13 @@ def _versions() -> str:
 def _cmd_derive(args: argparse.Namespace) -> int:
     from .codegen.compile import build, compiler
     from .codegen.functions import ModelOptions, chunk_function, model_fingerprint
-    from .derive import RECORD_NAME, find_derivations_dir, render_record, run_derivations, write_if_changed
+    from .derive import (
+        RECORD_NAME,
+        find_derivations_dir,
+        render_record,
+        run_derivations,
+        write_if_changed,
+    )
     from .parameters import load_preset
     from .simulation.runner import CHUNK
 
@@ -88,7 +94,8 @@ def _cmd_derive(args: argparse.Namespace) -> int:
         print(f"derivations: {len(derivations)} derived, {n_checks} symbolic checks, "
               f"record {directory / RECORD_NAME} {state}")
         if failed:
-            print(f"pneumodel: error: derivation checks failed: {'; '.join(failed)}", file=sys.stderr)
+            print(f"pneumodel: error: derivation checks failed: {'; '.join(failed)}",
+                  file=sys.stderr)
             return 1
     if args.no_build:
         return 0

@@ -65,7 +65,8 @@ class MetricsAccumulator:
         x, xd = records[_IDX["x"]], records[_IDX["x_d"]]
         err = x - xd
         self._iae += float(np.sum(np.abs(err))) * ts
-        self._effort += float(np.sum(np.abs(records[_IDX["u1"]]) + np.abs(records[_IDX["u2"]]))) * ts
+        u_abs = np.abs(records[_IDX["u1"]]) + np.abs(records[_IDX["u2"]])
+        self._effort += float(np.sum(u_abs)) * ts
         self._sq_err += [
             float(np.sum((records[_IDX["p1"]] - records[_IDX["p1_d"]]) ** 2)),
             float(np.sum((records[_IDX["p2"]] - records[_IDX["p2_d"]]) ** 2)),

@@ -11,10 +11,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 CONTROLLERS: tuple[str, ...] = ("adrc", "smc", "eso-smc")
 ESO_INPUTS: tuple[str, ...] = ("commanded", "delivered")
@@ -151,7 +152,7 @@ class Preset:
         params: Mapping[str, float] | None = None,
         gains: Mapping[str, float | str] | None = None,
         simulation: Mapping[str, Any] | None = None,
-    ) -> "Preset":
+    ) -> Preset:
         """Return a validated copy with parameter, gain and setting overrides applied."""
         check_controller(controller)
         p = self.parameters.as_dict()
@@ -184,7 +185,8 @@ class Preset:
 
 def check_controller(controller: str) -> None:
     if controller not in CONTROLLERS:
-        raise InputError(f"controller: '{controller}' is unknown; allowed: {', '.join(CONTROLLERS)}")
+        allowed = ", ".join(CONTROLLERS)
+        raise InputError(f"controller: '{controller}' is unknown; allowed: {allowed}")
 
 
 def _number(where: str, value: Any) -> float:
@@ -249,7 +251,8 @@ def _validate_gains(controller: str, raw: Mapping[str, Any]) -> Gains:
     unknown = [n for n in raw if n not in spec]
     if unknown:
         raise InputError(
-            f"gains.{controller}.{unknown[0]}: not a gain of {controller}; allowed: {', '.join(spec)}"
+            f"gains.{controller}.{unknown[0]}: not a gain of {controller}; "
+            f"allowed: {', '.join(spec)}"
         )
     return Gains(controller, tuple(out))
 
@@ -277,19 +280,24 @@ def _validate_simulation(raw: Mapping[str, Any]) -> SimulationSettings:
 
 
 def build_preset(raw: Mapping[str, Any], source: str) -> Preset:
-    """Validate a raw mapping (as parsed from TOML) into a :class:`Preset`."""
+    """Validate a raw mapping (as parsed from TOML) into a :class:`Preset`.
+
+    Everything is validated here, including gains that are already :class:`Gains` objects
+    (overrides arrive that way), so no value can bypass the checks.
+    """
+    parameters = _validate_parameters(raw["plant_impedance"])
     gains_raw = raw.get("gains", {})
+    extra = [c for c in gains_raw if c not in CONTROLLERS]
+    if extra:
+        raise InputError(f"gains.{extra[0]}: unknown controller; allowed: {', '.join(CONTROLLERS)}")
     gains = {}
     for controller in CONTROLLERS:
         g = gains_raw.get(controller)
         if g is None:
             raise InputError(f"gains.{controller}: missing section")
-        gains[controller] = g if isinstance(g, Gains) else _validate_gains(controller, g)
-    extra = [c for c in gains_raw if c not in CONTROLLERS]
-    if extra:
-        raise InputError(f"gains.{extra[0]}: unknown controller; allowed: {', '.join(CONTROLLERS)}")
+        gains[controller] = _validate_gains(controller, g.as_dict() if isinstance(g, Gains) else g)
     return Preset(
-        parameters=_validate_parameters(raw["plant_impedance"]),
+        parameters=parameters,
         gains=gains,
         simulation=_validate_simulation(raw.get("simulation", {})),
         source=source,

@@ -46,6 +46,11 @@ def _run_constant_definitions() -> dict[sp.Symbol, sp.Expr]:
 
 
 @pytest.fixture(scope="module")
+def all_used(model_parts) -> set[sp.Symbol]:
+    return _all_used(model_parts)
+
+
+@pytest.fixture(scope="module")
 def model_parts() -> dict[str, tuple[Program, list[sp.Expr]]]:
     parts = {"plant_rhs": _plant(), "end_stop": (Program(), list(end_stop_projection(S.x, S.v)))}
     for c, e, f in COMBOS:
@@ -143,17 +148,19 @@ def _all_used(parts) -> set[sp.Symbol]:
 
 
 @pytest.mark.parametrize("symbol", S.PARAMETER_VECTOR, ids=lambda s: s.name)
-def test_parameter_is_used(model_parts, symbol):
+def test_parameter_is_used(all_used, symbol):
     """Each entry of the parameter vector is read by some model expression or definition."""
-    assert symbol in _all_used(model_parts), (
-        f"{symbol.name} is in PARAMETER_VECTOR but no model expression or definition uses it"
-    )
+    if symbol not in all_used:
+        pytest.fail(
+            f"{symbol.name} is in PARAMETER_VECTOR but no model expression or definition uses it"
+        )
 
 
 @pytest.mark.parametrize("symbol", S.PLANT_STATE + S.CONTROLLER_STATE + S.SAMPLE_INPUT
                          + (S.mode1, S.mode2), ids=lambda s: s.name)
-def test_state_and_input_is_used(model_parts, symbol):
-    assert symbol in _all_used(model_parts), symbol.name
+def test_state_and_input_is_used(all_used, symbol):
+    if symbol not in all_used:
+        pytest.fail(f"{symbol.name} is declared but no model expression uses it")
 
 
 @pytest.mark.parametrize("gain", list(S.GAINS.values()), ids=lambda s: s.name)

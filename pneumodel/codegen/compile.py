@@ -17,7 +17,7 @@ import subprocess
 import tempfile
 import warnings
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import casadi as ca
@@ -49,7 +49,7 @@ def cache_dir() -> Path:
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def compiler() -> tuple[str, str] | None:
     """(path, version line) of the C compiler (``$CC``, else gcc, else cc), or None."""
     for name in filter(None, (os.environ.get("CC"), "gcc", "cc")):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 import sympy as sp
@@ -71,7 +71,7 @@ class _Sym:
                 self.mapping[sym] = vec[i]
 
 
-@lru_cache(maxsize=None)
+@cache
 def plant_rhs_function() -> ca.Function:
     """Plant derivative with the valve modes and leak flows held."""
     z = _Sym()
@@ -85,14 +85,14 @@ def plant_rhs_function() -> ca.Function:
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def end_stop_function() -> ca.Function:
     z = _Sym()
     xs, vs = to_casadi(end_stop_projection(S.x, S.v), z.mapping)
     return ca.Function("end_stop", [z.s, z.p], [ca.vertcat(xs, vs, z.s[2], z.s[3])])
 
 
-@lru_cache(maxsize=None)
+@cache
 def controller_function(controller: str, eso_input: str, impedance_form: str) -> ca.Function:
     """One controller sample: next controller state and the recorded quantities."""
     z = _Sym()
@@ -116,7 +116,7 @@ def rk4_substep(s: ca.SX, modes: ca.SX, leak: ca.SX, p: ca.SX, h: ca.SX) -> ca.S
     return end_stop_function()(s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), p)
 
 
-@lru_cache(maxsize=None)
+@cache
 def step_function(options: ModelOptions) -> ca.Function:
     """One controller sample followed by ``substeps`` RK4 plant steps over T_s."""
     X = ca.SX.sym("X", 10)
@@ -138,7 +138,7 @@ def step_function(options: ModelOptions) -> ca.Function:
     )
 
 
-@lru_cache(maxsize=None)
+@cache
 def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     """``n`` chained samples; the parameter vector is broadcast to every sample."""
     step = step_function(options)
@@ -151,7 +151,7 @@ def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     return ca.Function(name, [X0, W, p], [Xs[:, -1], R], ["X0", "W", "p"], ["X_end", "R"])
 
 
-@lru_cache(maxsize=None)
+@cache
 def model_fingerprint(options: ModelOptions) -> str:
     """SHA-256 of the symbolic model and the numeric scheme for ``options``.
 

@@ -8,7 +8,7 @@ unsupported construct in the model is an error at build time, never a silent wro
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 import casadi as ca
 import sympy as sp

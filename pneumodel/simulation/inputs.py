@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import sympy as sp
@@ -15,7 +15,7 @@ from ..symbolic.impedance import desired_pressures_unclamped
 from .scenarios import Scenario
 
 
-@lru_cache(maxsize=None)
+@cache
 def _derived_evaluator():
     prim = list(S.PRIMITIVE.values())
     exprs = list(S.DERIVED_DEFINITIONS.values())
@@ -45,7 +45,7 @@ def resolved_gains(gains: Gains, derived: dict[str, float]) -> dict[str, float]:
     return out
 
 
-@lru_cache(maxsize=None)
+@cache
 def _eso_gain_evaluator():
     w, t = sp.symbols("w t", positive=True)
     return sp.lambdify((w, t), list(eso_gains_discrete(w, t)), modules="math")

@@ -4,14 +4,20 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import numpy as np
 
 from .. import __version__
 from ..codegen.compile import NativeCaller, build
-from ..codegen.functions import RECORD_NAMES, STATE_NAMES, ModelOptions, chunk_function, model_fingerprint
+from ..codegen.functions import (
+    RECORD_NAMES,
+    STATE_NAMES,
+    ModelOptions,
+    chunk_function,
+    model_fingerprint,
+)
 from ..metrics import MetricsAccumulator, valve_states
 from ..parameters import Preset, load_preset
 from .inputs import initial_state, parameter_vector, sample_inputs

@@ -77,7 +77,8 @@ def controller_sample(
     else:
         raise ValueError(f"unknown controller {controller!r}")
     u1, u2 = prog.let("u1", u1), prog.let("u2", u2)
-    m1, m2 = prog.let("mode1_k", valve_mode(u1, S.delta)), prog.let("mode2_k", valve_mode(u2, S.delta))
+    m1 = prog.let("mode1_k", valve_mode(u1, S.delta))
+    m2 = prog.let("mode2_k", valve_mode(u2, S.delta))
     if eso_input == "commanded":
         ue1n, ue2n = u1, u2
     elif eso_input == "delivered":

@@ -10,13 +10,23 @@ import sympy as sp
 
 from .program import Program
 from .symbols import (
-    A1, A2, Ap, C1, C2, P, P_cr, kRT, km1_k, psi_lin, wall_on,
+    A1,
+    A2,
+    C1,
+    C2,
     FLOW_LINEAR_RATIO,
+    Ap,
+    P,
+    P_cr,
+    km1_k,
+    kRT,
+    psi_lin,
+    wall_on,
 )
 
 __all__ = [
-    "chamber_volumes", "orifice_flow", "valve_ports", "chamber_flow", "plant_rhs", "pressure_rate", "wall_force",
-    "friction_force", "piston_acceleration", "end_stop_projection", "clamp",
+    "chamber_volumes", "orifice_flow", "valve_ports", "chamber_flow", "plant_rhs",
+    "pressure_rate", "wall_force", "friction_force", "piston_acceleration", "end_stop_projection", "clamp",
 ]
 
 

@@ -1,0 +1,136 @@
+"""The command line: outputs of `simulate` and `derive`, reproducibility, bad input, failures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from pneumodel.cli import main
+
+REQUIRED_METRICS = {
+    "controller", "scenario", "gains", "parameters", "sample_time_s", "sse_position_m",
+    "iae_position_m_s", "valve_excitations", "switches_per_second", "control_effort",
+    "rms_pressure_error_pa", "wall_time_s", "model_hash", "versions",
+}
+REQUIRED_COLUMNS = ["t", "x", "x_d", "v", "p1", "p2", "p1_d", "p2_d", "f_l", "u1", "u2",
+                    "k1", "k2", "k3", "k4"]
+
+
+@pytest.fixture(scope="module")
+def contact_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "adrc-contact"
+    args = ["simulate", "--controller", "adrc", "--scenario", "contact", "--out", str(out)]
+    assert main(args) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_simulate_writes_contract_files(contact_run, capsys):
+    doc = json.loads((contact_run / "metrics.json").read_text())
+    assert REQUIRED_METRICS <= set(doc)
+    assert doc["controller"] == "adrc" and doc["scenario"] == "contact"
+    assert len(doc["valve_excitations"]) == 4
+    assert all(isinstance(v, int) for v in doc["valve_excitations"])
+    assert doc["switches_per_second"] == pytest.approx(sum(doc["valve_excitations"]) / 0.6)
+    assert doc["sample_time_s"] == 1e-6 and len(doc["rms_pressure_error_pa"]) == 2
+    assert len(doc["model_hash"]) == 64 and doc["versions"]["casadi"]
+    with open(contact_run / "trajectory.csv") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][: len(REQUIRED_COLUMNS)] == REQUIRED_COLUMNS
+    assert 10_000 < len(rows) - 1 <= 20_001
+    assert float(rows[-1][0]) == pytest.approx(0.6, abs=1e-4)
+    png = (contact_run / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
+
+
+@pytest.mark.slow
+def test_simulate_is_reproducible(contact_run, tmp_path):
+    again = tmp_path / "again"
+    args = ["simulate", "--controller", "adrc", "--scenario", "contact", "--out", str(again)]
+    assert main(args) == 0
+    first = json.loads((contact_run / "metrics.json").read_text())
+    second = json.loads((again / "metrics.json").read_text())
+    first.pop("wall_time_s"), second.pop("wall_time_s")
+    assert first == second
+    assert (contact_run / "trajectory.csv").read_bytes() == (again / "trajectory.csv").read_bytes()
+
+
+def test_gain_and_param_overrides_reach_the_run(tmp_path):
+    out = tmp_path / "o"
+    code = main(["simulate", "--controller", "eso-smc", "--scenario", "free", "--out", str(out),
+                 "--gain", "p_esmc=2e5", "--gain", "valve_threshold=0.01",
+                 "--param", "beta=60", "--sample-time", "2e-6"])
+    assert code == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["gains"]["p_esmc"] == 2e5 and doc["gains"]["valve_threshold"] == 0.01
+    assert doc["parameters"]["beta"] == 60 and doc["sample_time_s"] == 2e-6
+    assert doc["settings"]["samples"] == 300_000
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--controller", "pid", "--scenario", "free"], "invalid choice: 'pid'"),
+        (["--controller", "adrc", "--scenario", "moon"], "invalid choice: 'moon'"),
+        (["--controller", "adrc", "--scenario", "free", "--gain", "phi=1"],
+         "--gain phi: not a gain of adrc"),
+        (["--controller", "smc", "--scenario", "free", "--gain", "eta=-1"],
+         "smc.eta = -1: allowed range (0, inf) Pa/s"),
+        (["--controller", "smc", "--scenario", "free", "--param", "p_supply=1e5"],
+         "p_supply = 100000: allowed range (p_atm = 101352, inf) Pa"),
+        (["--controller", "smc", "--scenario", "free", "--param", "d_rod=0.02"], "d_rod = 0.02"),
+        (["--controller", "smc", "--scenario", "free", "--param", "x_obj=0.3"], "x_obj = 0.3"),
+        (["--controller", "smc", "--scenario", "free", "--param", "mass=nan"], "mass = nan"),
+        (["--controller", "smc", "--scenario", "free", "--param", "mass=abc"],
+         "--param mass: 'abc' is not a number"),
+        (["--controller", "smc", "--scenario", "free", "--param", "mass"], "expected NAME=VALUE"),
+        (["--controller", "smc", "--scenario", "free", "--sample-time", "0"], "sample_time = 0"),
+        (["--controller", "smc", "--scenario", "free", "--refine", "0"], "refine = 0"),
+    ],
+)
+def test_bad_input_one_line_exit_2_no_files(tmp_path, capsys, args, fragment):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) if "invalid choice" in fragment else _no_raise():
+        code = main(["simulate", *args, "--out", str(out)])
+        assert code == 2
+    err = capsys.readouterr().err
+    assert fragment in err
+    assert err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_malformed_preset_exit_2(tmp_path, capsys):
+    preset = tmp_path / "p.toml"
+    preset.write_text("[plant]\nmass = = 1\n")
+    out = tmp_path / "never"
+    assert main(["simulate", "--controller", "adrc", "--scenario", "free", "--preset",
+                 str(preset), "--out", str(out)]) == 2
+    assert "malformed TOML" in capsys.readouterr().err and not out.exists()
+
+
+def test_diverging_run_reports_time_and_state_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "never"
+    # At T_s = 100 us two RK4 steps cannot follow the 80 mm orifice: the pressure goes negative.
+    assert main(["simulate", "--controller", "adrc", "--scenario", "free", "--sample-time",
+                 "1e-4", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "simulation failed at t = " in err and "p1=" in err and "x=" in err
+    assert not out.exists()
+
+
+def test_python_m_entry_point():
+    proc = subprocess.run([sys.executable, "-m", "pneumodel", "--version"],
+                          capture_output=True, text=True, check=True)
+    assert proc.stdout.startswith("pneumodel ") and "casadi" in proc.stdout
+
+
+class _no_raise:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
