@@ -26,7 +26,8 @@ from .symbols import (
 
 __all__ = [
     "chamber_volumes", "orifice_flow", "valve_ports", "chamber_flow", "plant_rhs",
-    "pressure_rate", "wall_force", "friction_force", "piston_acceleration", "end_stop_projection", "clamp",
+    "pressure_rate", "wall_force", "friction_force", "piston_acceleration",
+    "end_stop_projection", "clamp",
 ]
 
 
