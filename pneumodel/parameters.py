@@ -184,6 +184,7 @@ class Preset:
 
 
 def check_controller(controller: str) -> None:
+    """Raise :class:`InputError` unless ``controller`` is one of :data:`CONTROLLERS`."""
     if controller not in CONTROLLERS:
         allowed = ", ".join(CONTROLLERS)
         raise InputError(f"controller: '{controller}' is unknown; allowed: {allowed}")

@@ -66,6 +66,7 @@ def compiler() -> tuple[str, str] | None:
 
 
 def cache_key(function_name: str, fingerprint: str) -> str:
+    """Hash of model fingerprint, function name, casadi version, compiler identity and flags."""
     cc = compiler()
     ident = "\n".join(
         [fingerprint, function_name, ca.__version__, cc[1] if cc else "none", " ".join(CFLAGS)]

@@ -1,0 +1,1 @@
+"""Parameter presets as TOML data (``thesis.toml``: thesis Tables I and II)."""

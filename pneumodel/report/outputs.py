@@ -22,6 +22,7 @@ ESO_COLUMNS = ("z1_1", "z2_1", "z1_2", "z2_2")
 
 
 def versions() -> dict[str, str]:
+    """Versions of pneumodel and the libraries that determine its numbers."""
     return {"pneumodel": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
             "sympy": sympy.__version__, "python": platform.python_version()}
 
@@ -77,10 +78,12 @@ def _atomic_write(path: Path, text: str) -> None:
 
 
 def write_metrics(result: SimulationResult, path: Path) -> None:
+    """Write metrics.json (strict JSON: a NaN would raise instead of being written)."""
     _atomic_write(path, json.dumps(metrics_document(result), indent=2, allow_nan=False) + "\n")
 
 
 def write_trajectory(result: SimulationResult, path: Path) -> None:
+    """Write trajectory.csv with 10 significant digits."""
     names, rows = trajectory_table(result)
     lines = [",".join(names)]
     lines += [",".join(f"{v:.10g}" for v in row) for row in rows]

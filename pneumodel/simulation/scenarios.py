@@ -66,6 +66,7 @@ SCENARIOS: dict[str, Scenario] = {
 
 
 def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name``; :class:`InputError` naming the allowed ones otherwise."""
     try:
         return SCENARIOS[name]
     except KeyError:
