@@ -31,7 +31,7 @@ def derive() -> Derivation:
     p, V = sp.Symbol("P", positive=True), sp.Symbol("V", positive=True)
     md = []
 
-    # --- specific heats and internal energy, (4)-(6) ----------------------------------------
+    # --- specific heats and internal energy, (4)-(6) ---------------------------------------------
     c_v_def = R / (k - 1)                                     # (5)
     c_p_def = sp.simplify(c_v_def + R)                        # R = c_p - c_v
     U_4 = c_v * rho * V * T                                   # (4)
@@ -50,14 +50,15 @@ def derive() -> Derivation:
         eq("c_p", tex(c_p_def)),
     ]
 
-    # --- energy balance of one chamber (2), (3), (9), (10) ----------------------------------
+    # --- energy balance of one chamber (2), (3), (9), (10) ---------------------------------------
     # Inflow carries the stagnation enthalpy c_p T; for outflow (mdot < 0) the leaving gas has
     # the chamber enthalpy c_p T (T constant), so one signed balance covers both directions.
     U_t = U.subs({p: Pf, V: Vf})
     E_dot = sp.diff(U_t, t)                                   # (3), (7)
     W_dot = Pf * sp.diff(Vf, t)                               # (9)
     balance = sp.Eq(mdot * c_p_def * T, E_dot + W_dot)        # (2) with Q = 0, (16)
-    balance = balance.subs({sp.Derivative(Pf, t): Pdot, sp.Derivative(Vf, t): Vdot}).subs({Pf: p, Vf: V})
+    balance = balance.subs({sp.Derivative(Pf, t): Pdot, sp.Derivative(Vf, t): Vdot})
+    balance = balance.subs({Pf: p, Vf: V})
     md += [
         "",
         "**Energy balance of one chamber (2), (16).** Per chamber with net mass inflow "
@@ -88,7 +89,7 @@ def derive() -> Derivation:
         )
     ]
 
-    # --- the two-chamber form (20) as printed -----------------------------------------------
+    # --- the two-chamber form (20) as printed ----------------------------------------------------
     m1_in, m2_out = sp.symbols(r"\dot{m}_1 \dot{m}_2", real=True)
     V1s, V2s = sp.symbols("V_1 V_2", positive=True)
     dV1s, dV2s = sp.symbols(r"\dot{V}_1 \dot{V}_2", real=True)
@@ -101,7 +102,8 @@ def derive() -> Derivation:
         "Summing the per-chamber law over both chambers, with $\\dot m_1$ entering chamber 1 "
         "and $\\dot m_2$ leaving chamber 2, reproduces the thesis's two-chamber form (20):",
         eq(r"\dot{m}_1 R T - \dot{m}_2 R T",
-           r"\frac{1}{k}\left(\dot{P}_1 V_1 + \dot{P}_2 V_2\right) + P_1 \dot{V}_1 + P_2 \dot{V}_2"),
+           r"\frac{1}{k}\left(\dot{P}_1 V_1 + \dot{P}_2 V_2\right)"
+           r" + P_1 \dot{V}_1 + P_2 \dot{V}_2"),
     ]
     checks.append(check_equal(
         "(20) as printed holds when dP1/dt, dP2/dt are the package's pressure_rate with inflow "
@@ -109,7 +111,7 @@ def derive() -> Derivation:
         lhs20, rhs20.subs(D),
     ))
 
-    # --- chamber volumes (12)-(15) with the dead length ---------------------------------------
+    # --- chamber volumes (12)-(15) with the dead length ------------------------------------------
     V1_geom = S.A1 * (xf + x_inact)           # face of chamber 1 at x + x_inact from its wall
     V2_geom = S.A2 * (L - xf + x_inact)       # annulus chamber: the remaining stroke + dead length
     to_state = {sp.Derivative(xf, t): S.v}
@@ -125,7 +127,7 @@ def derive() -> Derivation:
         "chamber keeps it:",
         eq("V_1", tex(V1_geom)),
         eq("V_2", tex(V2_geom)),
-        "and with $\\dot x = $ `v` the chain rule gives (14)-(15) unchanged:",
+        "and the chain rule ($\\dot x$ is the state `v`) gives (14)-(15) unchanged:",
         eq(r"\dot{V}_1", tex(dV1_geom)),
         eq(r"\dot{V}_2", tex(dV2_geom)),
         "Note that (21) as printed, $-\\frac{k P_i A_i}{V_i}\\dot x$, has the chamber-1 sign; "
@@ -136,7 +138,8 @@ def derive() -> Derivation:
     V1_pkg, V2_pkg = chamber_volumes(S.x)
     checks += [
         check_equal("V1 = A1 (x + x_inact) equals plant.chamber_volumes(x)[0]", V1_geom, V1_pkg),
-        check_equal("V2 = A2 (L - x + x_inact) equals plant.chamber_volumes(x)[1]", V2_geom, V2_pkg),
+        check_equal("V2 = A2 (L - x + x_inact) equals plant.chamber_volumes(x)[1]",
+                    V2_geom, V2_pkg),
     ]
     # The time derivatives of the package's volumes along x(t) are the dV the plant passes.
     dV1_pkg = sp.diff(chamber_volumes(xf)[0], t).subs(to_state)
@@ -146,7 +149,7 @@ def derive() -> Derivation:
         check_equal("dV2/dt = -A2 v equals d/dt chamber_volumes(x(t))[1]", dV2_geom, dV2_pkg),
     ]
 
-    # --- what the plant integrates -------------------------------------------------------------
+    # --- what the plant integrates ---------------------------------------------------------------
     prog = Program()
     rhs = plant_rhs(S.x, S.v, S.p1, S.p2, S.mode1, S.mode2, S.leak1, S.leak2, prog)
     mdot1, mdot2 = (s for s, _ in prog.assignments if s.name in ("mdot1", "mdot2"))

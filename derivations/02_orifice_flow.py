@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, eq, is_zero
+from pneumodel.derive import Check, Derivation, check_equal, eq
 from pneumodel.parameters import load_preset
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.plant import _psi, orifice_flow, subsonic_flow_function
@@ -30,7 +30,7 @@ def derive() -> Derivation:
     p_up, T_t, rho_t, v_t = sp.symbols("P_up T_t rho_t v_t", positive=True)
     c_p = k * R / (k - 1)
 
-    # --- isentropic nozzle from the reservoir (P_up, T) to the throat at P_down ---------------
+    # --- isentropic nozzle from the reservoir (P_up, T) to the throat at P_down ------------------
     T_throat = T * r ** ((k - 1) / k)                 # isentropic: T_t / T = r^((k-1)/k)
     rho_throat = p_up / (R * T) * r ** (1 / k)        # rho_t = rho_0 r^(1/k), rho_0 = P_up/(R T)
     # stagnation enthalpy (10): v^2/2 = c_p (T - T_t), written with T factored out
@@ -55,7 +55,7 @@ def derive() -> Derivation:
         C2_derived.subs(k, 1 + kappa), D[S.C2].subs(k, 1 + kappa),
     ))
 
-    # --- choking: the flux is largest at P_cr and stays there for lower ratios ---------------
+    # --- choking: the flux is largest at P_cr and stays there for lower ratios -------------------
     g = r ** (2 / k) - r ** ((k + 1) / k)             # (r^(1/k) sqrt(1 - r^((k-1)/k)))^2
     crit = sp.solve(sp.diff(g, r), r)
     assert len(crit) == 1
@@ -84,7 +84,7 @@ def derive() -> Derivation:
                     "(k = 1 + kappa)", C1_derived.subs(k, 1 + kappa), D[S.C1].subs(k, 1 + kappa)),
     ]
 
-    # --- the package's flow function -----------------------------------------------------------
+    # --- the package's flow function -------------------------------------------------------------
     psi_pkg = _psi(r)
     (choked, _), (subsonic, _), (linear, _) = psi_pkg.args
     subsonic_prim = subsonic.subs(S.km1_k, D[S.km1_k])
@@ -107,7 +107,7 @@ def derive() -> Derivation:
                     choked.subs(D).subs(k, 1 + kappa)),
     ]
 
-    # --- linear regularisation near r = 1 ------------------------------------------------------
+    # --- linear regularisation near r = 1 --------------------------------------------------------
     slope = sp.diff(subsonic_flow_function(r), r)
     md += [
         "",
@@ -117,7 +117,7 @@ def derive() -> Derivation:
         "undefined when a chamber reaches the supply or atmospheric pressure. Above "
         f"$r_{{lin}} = {sp.latex(r_lin)}$ (`FLOW_LINEAR_RATIO`) the package replaces it by the "
         "straight line to zero,",
-        eq(r"\Psi_{lin}(r)", tex(linear)) + "",
+        eq(r"\Psi_{lin}(r)", tex(linear)),
         eq(r"\psi_{lin}", tex(D[S.psi_lin])),
         "which equals the subsonic law at $r_{lin}$ (so $\\Psi$ stays continuous; only its slope "
         "has a kink there) and is exactly zero at equal pressures.",
@@ -148,7 +148,7 @@ def derive() -> Derivation:
                     rev, -fwd),
     ]
 
-    # --- Table I numbers ---------------------------------------------------------------------------
+    # --- Table I numbers -------------------------------------------------------------------------
     params = load_preset().parameters.as_dict()
     exact = {P[n]: sp.Rational(repr(v)) for n, v in params.items()}
     c1, c2, pcr = (D[s].subs(exact) for s in (S.C1, S.C2, S.P_cr))

@@ -50,7 +50,7 @@ def derive() -> Derivation:
     md: list[str] = []
     checks: list[Check] = []
 
-    # --- (26): the piston-load equation (1) with the pressure force lumped into F_D ----------
+    # --- (26): the piston-load equation (1) with the pressure force lumped into F_D --------------
     force_pressures = S.p1 * S.A1 - S.p2 * S.A2 - P_atm * S.Ap
     md += [
         "**Piston-load dynamics (1), (26).** Newton's law for piston and load, with the pressure "
@@ -67,7 +67,7 @@ def derive() -> Derivation:
         + wall_force(S.x), force_pressures,
     ))
 
-    # --- (27) -> (28), printed form ------------------------------------------------------------
+    # --- (27) -> (28), printed form --------------------------------------------------------------
     target, acc_target, f_d_printed = desired_force_from_target(+1)
     md += [
         "",
@@ -100,12 +100,13 @@ def derive() -> Derivation:
         "(see the last step below). With $-F_L$ on the right of (27), the same steps give",
         eq("F_D", thesis_shape(f_d_passive)),
         f"The coefficient of $F_L$ in $F_D$ is ${tex(coeff_printed)}$ for the printed form and "
-        f"${tex(coeff_passive)}$ for the passive form; with $M = \\tilde M$ the latter is zero: the "
-        "measured load drops out of the desired force, as for a passive mass-spring-damper.",
+        f"${tex(coeff_passive)}$ for the passive form; with $M = \\tilde M$ the latter is zero: "
+        "the measured load drops out of the desired force, as for a passive mass-spring-damper.",
     ]
     checks += [
         check_equal("passive (28): F_D from (27) with -F_L equals "
-                    "desired_force(..., form='passive')", f_d_passive.subs(to_pkg), f_d_passive_pkg),
+                    "desired_force(..., form='passive')",
+                    f_d_passive.subs(to_pkg), f_d_passive_pkg),
         check_equal("passive form with M = M~: dF_D/dF_L of desired_force(..., 'passive') is 0",
                     sp.diff(f_d_passive_pkg, F_L).subs(M, M_t), 0),
         check_equal("printed form with M = M~: dF_D/dF_L of desired_force(..., 'printed') is 2",
@@ -113,7 +114,7 @@ def derive() -> Derivation:
                     .subs(M, M_t), 2),
     ]
 
-    # --- (29)-(30): desired pressures ----------------------------------------------------------
+    # --- (29)-(30): desired pressures ------------------------------------------------------------
     eq29 = sp.Eq(F_D, P1D * S.A1 - P2D * S.A2 - P_atm * S.Ap)
     eq30 = sp.Eq(P_sum, P1D + P2D)
     sol = sp.solve([eq29, eq30], [P1D, P2D], dict=True)
@@ -138,15 +139,15 @@ def derive() -> Derivation:
                     p2d, p2d_pkg),
     ]
 
-    # --- closed loop with perfect pressure tracking --------------------------------------------
-    e = sp.Symbol("e", real=True)
+    # --- closed loop with perfect pressure tracking ----------------------------------------------
     closed = {}
     for form, sign in (("printed", 1), ("passive", -1)):
         f_l = wall_force(S.x)
         f_d = desired_force(S.x, S.v, f_l, S.x_d, S.v_d, S.a_d, form=form)
         p1, p2 = desired_pressures_unclamped(f_d)           # P_i = P_iD exactly
         a_cl = piston_acceleration(S.x, S.v, p1, p2)
-        closed[form] = (M_t * (a_cl - S.a_d) + B_t * (S.v - S.v_d) + K_t * (S.x - S.x_d), sign * f_l)
+        lhs = M_t * (a_cl - S.a_d) + B_t * (S.v - S.v_d) + K_t * (S.x - S.x_d)
+        closed[form] = (lhs, sign * f_l)
     md += [
         "",
         "**Closed loop with perfect pressure tracking.** If the pressure controllers hold "
@@ -169,7 +170,7 @@ def derive() -> Derivation:
             *closed["passive"]),
     ]
 
-    # --- Table I numbers -----------------------------------------------------------------------
+    # --- Table I numbers -------------------------------------------------------------------------
     params = load_preset().parameters.as_dict()
     exact = {P[n]: sp.Rational(repr(v)) for n, v in params.items()}
     p1d0, p2d0 = (sp.N(expr.subs(D).subs(exact), 15) for expr in desired_pressures_unclamped(0))

@@ -1,8 +1,8 @@
-"""ESO gains (35) by pole placement, and the sampled (exact-ZOH current) observer the package runs."""
+"""ESO gains (35) by pole placement, and the sampled (exact-ZOH current) observer of the package."""
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, eq
+from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.controllers import eso_gains_continuous, eso_gains_discrete, eso_update
 
@@ -15,12 +15,6 @@ NAMES = {w: r"\omega_o", Ts: "T"}
 
 def tex(expr) -> str:
     return sp.latex(expr, symbol_names=NAMES)
-
-
-def matrices_equal(description: str, derived: sp.Matrix, used: sp.Matrix) -> Check:
-    """All entries of ``derived - used`` simplify to 0 (one check per matrix identity)."""
-    diff = sp.Matrix(derived) - sp.Matrix(used)
-    return Check(description, all(check_equal("", d, 0).passed for d in diff))
 
 
 def derive() -> Derivation:
@@ -42,22 +36,23 @@ def derive() -> Derivation:
                           for i in (1, 2)])
     md += [
         "**Continuous ESO (33)-(35).** For the first-order plant $\\dot P = b u + f$ the extended "
-        "state is $X = (P, f)$ with $A = " + tex(A) + "$, $B = " + tex(sp.Matrix([sp.Symbol('b'), 0]))
-        + "$, $C = " + tex(C) + "$. The observer (34) has the error matrix $A - LC$ with",
+        "state is $X = (P, f)$ with $A = " + tex(A) + "$, $B = " + tex(B) + "$, $C = " + tex(C)
+        + "$. The observer (34) has the error matrix $A - LC$ with",
         eq(r"\det\left(sI - (A - LC)\right)", tex(char_c)),
-        "Matching the coefficients with the desired $(s + \\omega_o)^2 = " + tex(target_c) + "$ gives",
+        "Matching the coefficients with the desired "
+        "$(s + \\omega_o)^2 = " + tex(target_c) + "$ gives",
         eq("L", tex(L_c)),
         "the binomial rule (35) $l_i = \\frac{(r+1)!}{i!(r+1-i)!}\\omega_o^i$ with $r = 1$.",
     ]
     L_pkg = sp.Matrix(eso_gains_continuous(w))
     checks += [
-        matrices_equal("(35): L from det(sI - (A - LC)) = (s + w_o)^2 equals "
+        check_matrix_equal("(35): L from det(sI - (A - LC)) = (s + w_o)^2 equals "
                        "controllers.eso_gains_continuous", L_c, L_pkg),
-        matrices_equal("(35): the binomial formula l_i = (r+1)!/(i!(r+1-i)!) w_o^i, r = 1, "
+        check_matrix_equal("(35): the binomial formula l_i = (r+1)!/(i!(r+1-i)!) w_o^i, r = 1, "
                        "equals eso_gains_continuous", binomial, L_pkg),
     ]
 
-    # --- sampled observer --------------------------------------------------------------------------
+    # --- sampled observer ------------------------------------------------------------------------
     tau = sp.Symbol("tau", positive=True)
     Phi = (A * Ts).exp()
     Gamma = ((A * tau).exp() * B).applyfunc(lambda e: sp.integrate(e, (tau, 0, Ts)))
@@ -65,11 +60,12 @@ def derive() -> Derivation:
         "",
         "**Sampled observer.** The controller runs at period $T$ with the valve command held "
         "(zero-order hold). Over one period the extended model with $f$ held constant is exactly",
-        eq(r"\Phi = e^{AT}", tex(Phi)) + "",
+        eq(r"\Phi = e^{AT}", tex(Phi)),
         eq(r"\Gamma = \int_0^T e^{A\tau} B \, d\tau", tex(Gamma)),
         "The package uses the *current* observer: predict with the model, then correct with the "
         "pressure measured at the new sample,",
-        eq(r"Z^-_{k+1}", r"\Phi Z_k + \Gamma u_k, \qquad Z_{k+1} = Z^-_{k+1} + L\,(y_{k+1} - C Z^-_{k+1})"),
+        eq(r"Z^-_{k+1}", r"\Phi Z_k + \Gamma u_k, \qquad "
+           r"Z_{k+1} = Z^-_{k+1} + L\,(y_{k+1} - C Z^-_{k+1})"),
     ]
 
     # The error e = X - Z of this recursion, for the true system X_{k+1} = Phi X_k + Gamma u_k:
@@ -110,14 +106,14 @@ def derive() -> Derivation:
     ]
     L_d_pkg = sp.Matrix(eso_gains_discrete(w, Ts))
     checks += [
-        matrices_equal("gains from det(zI - (I - LC) Phi) = (z - exp(-w_o T))^2 equal "
+        check_matrix_equal("gains from det(zI - (I - LC) Phi) = (z - exp(-w_o T))^2 equal "
                        "controllers.eso_gains_discrete", L_d, L_d_pkg),
         check_equal("with eso_gains_discrete, the characteristic polynomial of (I - LC) Phi is "
                     "(z - exp(-w_o T))^2",
                     char_d.subs({l1: L_d_pkg[0], l2: L_d_pkg[1]}), target_d),
     ]
 
-    # --- the continuous limit ------------------------------------------------------------------------
+    # --- the continuous limit --------------------------------------------------------------------
     lim = sp.Matrix([sp.limit(g / Ts, Ts, 0) for g in L_d_pkg])
     md += [
         "",
@@ -126,7 +122,7 @@ def derive() -> Derivation:
         eq(r"\lim_{T \to 0} \frac{1}{T}\begin{bmatrix} l_1 \\ l_2 \end{bmatrix}", tex(lim)),
         "the gains (35) of the continuous observer.",
     ]
-    checks.append(matrices_equal(
+    checks.append(check_matrix_equal(
         "lim_{T->0} eso_gains_discrete / T equals eso_gains_continuous = [2 w_o, w_o^2]",
         lim, L_pkg))
 
@@ -147,9 +143,9 @@ def derive() -> Derivation:
         "which is the matrix recursion above entry by entry, with $\\hat b$ in $\\Gamma$.",
     ]
     checks += [
-        matrices_equal("controllers.eso_update equals Z+ = Phi Z + Gamma u + L (y - C(Phi Z + "
+        check_matrix_equal("controllers.eso_update equals Z+ = Phi Z + Gamma u + L (y - C(Phi Z + "
                        "Gamma u)) with Gamma = [b_hat T, 0]", Z_next_matrix, Z_next_pkg),
-        matrices_equal("with b_hat = b, the error X_{k+1} - eso_update(...) equals "
+        check_matrix_equal("with b_hat = b, the error X_{k+1} - eso_update(...) equals "
                        "(I - L C) Phi (X_k - Z_k)", e_pkg, expected * (X - Z)),
     ]
     return Derivation("4. ESO gains (35) and the sampled observer", "\n".join(md), checks)

@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, eq
+from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.controllers import adrc_law, eso_gains_continuous
 
@@ -13,12 +13,6 @@ NAMES = {w_o: r"\omega_o", w_c: r"\omega_c"}
 
 def tex(expr) -> str:
     return sp.latex(expr, symbol_names=NAMES)
-
-
-def matrices_equal(description: str, derived: sp.Matrix, used: sp.Matrix) -> Check:
-    """All entries of ``derived - used`` simplify to 0 (one check per matrix identity)."""
-    diff = sp.Matrix(derived) - sp.Matrix(used)
-    return Check(description, all(check_equal("", d, 0).passed for d in diff))
 
 
 def derive() -> Derivation:
@@ -44,7 +38,7 @@ def derive() -> Derivation:
         eq(r"\dot{\tilde e}", r"(A - LC)\tilde e + E h, \qquad A - LC = " + tex(A - L * C)),
         "independently of $u$ (the same $B$ enters plant and observer).",
     ]
-    checks.append(matrices_equal(
+    checks.append(check_matrix_equal(
         "(47): d/dt (X - Z) from (33) and (34) with L = eso_gains_continuous equals "
         "(A - L C)(X - Z) + E h", e_dot, (A - L * C) * (X - Z) + E * h))
 
@@ -75,7 +69,7 @@ def derive() -> Derivation:
         "and shrinks as $\\omega_o$ grows.",
     ]
     checks += [
-        matrices_equal("(52): Lambda^-1 (A - L C) Lambda with L = eso_gains_continuous equals "
+        check_matrix_equal("(52): Lambda^-1 (A - L C) Lambda with L = eso_gains_continuous equals "
                        "w_o A_z, A_z = [[-2, 1], [-1, 0]]", A_scaled, w_o * A_z),
         check_equal("(53): the characteristic polynomial of A_z = Lambda^-1 (A - L C) Lambda / w_o "
                     "(package gains) is (lambda + 1)^2: both eigenvalues -1",

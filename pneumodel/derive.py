@@ -50,6 +50,12 @@ def check_equal(description: str, derived: sp.Expr, used: sp.Expr) -> Check:
     return Check(description, is_zero(sp.sympify(derived) - sp.sympify(used)))
 
 
+def check_matrix_equal(description: str, derived, used) -> Check:
+    """Check that every entry of ``derived - used`` (matrices or vectors) simplifies to 0."""
+    diff = sp.Matrix(derived) - sp.Matrix(used)
+    return Check(description, all(is_zero(e) for e in diff))
+
+
 def eq(lhs, rhs) -> str:
     """A display-math line ``$$ lhs = rhs $$`` for the record."""
     left = lhs if isinstance(lhs, str) else sp.latex(lhs)

@@ -1,0 +1,111 @@
+"""The first-principles derivations in derivations/: all run, all checks pass, record is stable."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import sympy as sp
+
+from pneumodel.derive import Derivation, check_equal, render_record, run_derivations
+from pneumodel.symbolic import symbols as S
+from pneumodel.symbolic.controllers import eso_gains_discrete
+from pneumodel.symbolic.impedance import desired_force
+from pneumodel.symbolic.plant import pressure_rate
+
+DERIVATIONS = Path(__file__).resolve().parents[1] / "derivations"
+EXPECTED_TITLES = (
+    "1. Chamber pressure",
+    "2. Valve orifice flow",
+    "3. Impedance module",
+    "4. ESO gains",
+    "5. ESO and ADRC error dynamics",
+    "6. Sliding-mode pressure control",
+)
+
+
+@pytest.fixture(scope="module")
+def derivations() -> list[Derivation]:
+    return run_derivations(DERIVATIONS)
+
+
+def test_six_derivations_in_order(derivations):
+    assert len(derivations) == 6
+    for d, prefix in zip(derivations, EXPECTED_TITLES):
+        assert d.title.startswith(prefix)
+
+
+def test_every_check_passes(derivations):
+    failed = [f"{d.title}: {c.description}" for d in derivations for c in d.checks if not c.passed]
+    assert not failed, "\n".join(failed)
+    for d in derivations:
+        assert len(d.checks) >= 1, d.title
+        assert d.passed
+        assert len({c.description for c in d.checks}) == len(d.checks), d.title
+
+
+def test_record_is_deterministic(derivations):
+    first = render_record(derivations)
+    second = render_record(run_derivations(DERIVATIONS))
+    assert first == second
+    assert "[ ]" not in first
+
+
+def test_record_is_independent_of_hash_seed(derivations):
+    """A fresh interpreter with another hash seed renders the same record (no set/dict order)."""
+    code = ("from pathlib import Path; from pneumodel.derive import render_record, run_derivations;"
+            f" print(render_record(run_derivations(Path({str(DERIVATIONS)!r}))), end='')")
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout == render_record(derivations)
+
+
+def test_record_states_the_table_one_numbers(derivations):
+    text = render_record(derivations)
+    for number in ("0.040418", "0.156174", "0.52828", "2.235 kg/s", "355\\,050", "403\\,373"):
+        assert number in text, number
+
+
+# --- the checks can fail -----------------------------------------------------------------------
+
+def test_check_fails_for_flipped_volume_term():
+    mdot, dV = sp.symbols("mdot dV", real=True)
+    p, V = sp.symbols("P V", positive=True)
+    k = S.P["k_gas"]
+    right = S.kRT / V * mdot - k * p * dV / V
+    wrong = S.kRT / V * mdot + k * p * dV / V
+    assert check_equal("right", right, pressure_rate(mdot, p, V, dV)).passed
+    assert not check_equal("flipped sign", wrong, pressure_rate(mdot, p, V, dV)).passed
+
+
+def test_check_fails_for_wrong_load_sign_and_wrong_gain():
+    x, v, f_l = S.x, S.v, sp.Symbol("F_L", real=True)
+    printed = desired_force(x, v, f_l, S.x_d, S.v_d, S.a_d, form="printed")
+    passive = desired_force(x, v, f_l, S.x_d, S.v_d, S.a_d, form="passive")
+    assert not check_equal("forms differ", printed, passive).passed
+    beta = sp.exp(-S.omega_o * S.T_s)
+    l1, l2 = eso_gains_discrete(S.omega_o, S.T_s)
+    assert check_equal("l2", (1 - beta) ** 2 / S.T_s, l2).passed
+    assert not check_equal("l2 without the square", (1 - beta) / S.T_s, l2).passed
+    assert not check_equal("l1 with beta instead of beta^2", 1 - beta, l1).passed
+
+
+def test_a_wrong_package_expression_fails_its_derivation(tmp_path, monkeypatch):
+    """Flip the sign of the volume term in the package's pressure_rate: derivation 1 must fail."""
+    import shutil
+
+    import pneumodel.symbolic.plant as plant
+
+    shutil.copy(DERIVATIONS / "01_chamber_pressure.py", tmp_path)
+    k = S.P["k_gas"]
+    monkeypatch.setattr(plant, "pressure_rate",
+                        lambda mdot, p, V, dV: S.kRT / V * mdot + k * p * dV / V)
+    (d,) = run_derivations(tmp_path)
+    assert not d.passed
+    failed = [c.description for c in d.checks if not c.passed]
+    assert any(desc.startswith("(21)") for desc in failed)
+    assert any("plant_rhs" in desc for desc in failed)
