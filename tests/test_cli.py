@@ -134,3 +134,26 @@ class _no_raise:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_committed_record_is_current_and_derive_leaves_it_unchanged(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    source = Path(__file__).resolve().parents[1] / "derivations"
+    work = tmp_path / "derivations"
+    shutil.copytree(source, work)
+    before = (work / "RECORD.md").read_bytes()
+    assert main(["derive", "--derivations-dir", str(work), "--no-build"]) == 0
+    assert "record" in capsys.readouterr().out
+    assert (work / "RECORD.md").read_bytes() == before  # committed record matches the scripts
+
+
+def test_derive_builds_and_then_reuses_the_compiled_loops(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("PNEUMODEL_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["derive"]) == 0
+    first = capsys.readouterr().out
+    assert main(["derive"]) == 0
+    second = capsys.readouterr().out
+    assert first.count("compiled") >= 3 and second.count("from cache") == 3
