@@ -143,7 +143,8 @@ def derive() -> Derivation:
     ]
     checks += [
         check_equal("orifice_flow(P_up, P_down) with P_up > P_down equals C_f A_v P_up/sqrt(T) "
-                    "Psi(P_down/P_up), i.e. (24)", fwd, printed_fwd),
+                    "Psi(P_down/P_up), i.e. (24) (flow_coeff = C_f A_v/sqrt(T) substituted)",
+                    fwd.subs(D), printed_fwd.subs(D)),
         check_equal("orifice_flow is antisymmetric: orifice_flow(b, a) = -orifice_flow(a, b)",
                     rev, -fwd),
     ]

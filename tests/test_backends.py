@@ -29,8 +29,13 @@ import sympy as sp
 
 from pneumodel.codegen.compile import BuildResult, NativeCaller, build
 from pneumodel.codegen.functions import (
-    RECORD_NAMES, ModelOptions, chunk_function, controller_function, model_fingerprint,
-    plant_rhs_function, step_function,
+    RECORD_NAMES,
+    ModelOptions,
+    chunk_function,
+    controller_function,
+    model_fingerprint,
+    plant_rhs_function,
+    step_function,
 )
 from pneumodel.codegen.sympy_to_casadi import UnsupportedExpression, to_casadi
 from pneumodel.parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, load_preset
@@ -158,7 +163,8 @@ def ref_step(combo, substeps, X, w, p) -> tuple[list, list]:
         k2 = f([a + h / 2 * b for a, b in zip(s, k1)])
         k3 = f([a + h / 2 * b for a, b in zip(s, k2)])
         k4 = f([a + h * b for a, b in zip(s, k3)])
-        s = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+        s = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+             for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
         env = dict(env_p)
         env.update({S.x: s[0], S.v: s[1]})
         s[0], s[1] = END_STOP_REF(env)
@@ -334,7 +340,10 @@ def test_step_vm_matches_sympy(options):
         X = [*s, *c]
         xr, rr = ref_step(combo, options.substeps, X, w, p)
         xg, rg = fn(X, w, p)
-        ref_x.append(xr), ref_r.append(rr), got_x.append(_dm(xg)), got_r.append(_dm(rg))
+        ref_x.append(xr)
+        ref_r.append(rr)
+        got_x.append(_dm(xg))
+        got_r.append(_dm(rg))
     assert_agree(got_x, ref_x, f"step {options.tag()} X_next")
     modes = (RECORD_NAMES.index("mode1"), RECORD_NAMES.index("mode2"))
     assert_agree(got_r, ref_r, f"step {options.tag()} record", exact_columns=modes)
@@ -390,7 +399,10 @@ def test_plant_rhs_compiled_matches_vm_and_sympy(compiled):
     vm, ext, nat, ref = [], [], [], []
     for s, m, lk in pts:
         a, b, c = _three_ways(compiled, "plant", (s, m, lk, p))
-        vm.append(a), ext.append(b), nat.append(c), ref.append(ref_plant(s, m, lk, p))
+        vm.append(a)
+        ext.append(b)
+        nat.append(c)
+        ref.append(ref_plant(s, m, lk, p))
     assert_agree(ext, vm, "plant_rhs external vs VM")
     assert_agree(nat, vm, "plant_rhs NativeCaller vs VM")
     assert_agree(nat, ref, "plant_rhs NativeCaller vs sympy")
@@ -405,7 +417,9 @@ def test_controller_compiled_matches_vm_and_sympy(compiled, controller, eso_inpu
     vm, ext, nat, ref = [], [], [], []
     for s, c, w in pts:
         a, b, n = _three_ways(compiled, combo, (s, c, w, p))
-        vm.append(a), ext.append(b), nat.append(n)
+        vm.append(a)
+        ext.append(b)
+        nat.append(n)
         c_ref, rec_ref = ref_controller(combo, s, c, w, p)
         ref.append([*c_ref, *rec_ref])
     assert_agree(ext, vm, f"{combo} external vs VM", exact_columns=(11, 12))
@@ -421,7 +435,9 @@ def test_step_compiled_matches_vm(compiled, options):
     vm, ext, nat = [], [], []
     for s, c, w in pts:
         a, b, n = _three_ways(compiled, options, ([*s, *c], w, p))
-        vm.append(a), ext.append(b), nat.append(n)
+        vm.append(a)
+        ext.append(b)
+        nat.append(n)
     assert_agree(ext, vm, f"step {options.tag()} external vs VM")
     assert_agree(nat, vm, f"step {options.tag()} NativeCaller vs VM")
 
@@ -499,7 +515,7 @@ def test_to_casadi_matches_evalf(name):
     got, ref = [], []
     for u, w in _converter_points():
         value = expr.xreplace({_a: sp.Float(u, DPS), _b: sp.Float(w, DPS)})
-        ref.append([complex(sp.N(value, DPS)).real])
+        ref.append([float(sp.N(value, DPS))])
         got.append([float(fn(u, w))])
     assert_agree(got, ref, f"to_casadi {name}")
 

@@ -23,6 +23,17 @@ class UnsupportedExpression(TypeError):
     """A sympy node with no casadi counterpart in this converter."""
 
 
+def _reciprocal_base(e: sp.Basic) -> sp.Expr | None:
+    """x for 1/x; for a (nested) Piecewise of reciprocals the Piecewise of the bases; else None."""
+    if isinstance(e, sp.Pow) and e.exp == -1:
+        return e.base
+    if isinstance(e, sp.Piecewise):
+        bases = [_reciprocal_base(v) for v, _ in e.args]
+        if all(b is not None for b in bases):
+            return sp.Piecewise(*[(b, c) for b, (_, c) in zip(bases, e.args)])
+    return None
+
+
 def _pow(base: ca.SX, exponent: sp.Expr, conv: Callable) -> ca.SX:
     if exponent.is_Integer:
         n = int(exponent)
@@ -118,6 +129,11 @@ def to_casadi(
             for a in e.args:
                 if isinstance(a, sp.Pow) and a.exp.is_Integer and a.exp < 0:
                     den.append(_pow(conv(a.base), -a.exp, conv))
+                elif isinstance(a, sp.Piecewise) and (base := _reciprocal_base(a)) is not None:
+                    # sympy rewrites 1/Piecewise((a, c), (b, True)) as Piecewise((1/a, c),
+                    # (1/b, True)); multiplying by a reciprocal is not dividing (p * (1/p) != 1
+                    # in floating point), so divide by the Piecewise of the bases instead.
+                    den.append(conv(base))
                 else:
                     num.append(a)
             out = None
@@ -126,8 +142,12 @@ def to_casadi(
                 out = term if out is None else out * term
             if out is None:
                 out = ca.SX(1)
-            for d in den:
-                out = out / d
+            if den:
+                # One division per product: divisions cost several multiplications each.
+                divisor = den[0]
+                for d in den[1:]:
+                    divisor = divisor * d
+                out = out / divisor
             return out
         if isinstance(e, sp.Pow):
             return _pow(conv(e.base), e.exp, conv)

@@ -14,18 +14,19 @@ from ..symbolic.controllers import eso_gains_discrete
 from ..symbolic.impedance import desired_pressures_unclamped
 from .scenarios import Scenario
 
+_DEFINITIONS = {**S.DERIVED_DEFINITIONS, **S.PREPARATION_DEFINITIONS}
+
 
 @cache
 def _derived_evaluator():
     prim = list(S.PRIMITIVE.values())
-    exprs = list(S.DERIVED_DEFINITIONS.values())
-    return sp.lambdify(prim, exprs, modules="math")
+    return sp.lambdify(prim, list(_DEFINITIONS.values()), modules="math")
 
 
 def derived_constants(parameters: Parameters) -> dict[str, float]:
-    """Derived constants (areas, flow constants, b_min ...) for ``parameters``."""
+    """Derived constants (areas, flow constants ...) and b_min1, b_min2 for ``parameters``."""
     vals = _derived_evaluator()(*(getattr(parameters, n) for n in S.PRIMITIVE_NAMES))
-    return {s.name: float(v) for s, v in zip(S.DERIVED_DEFINITIONS, vals)}
+    return {s.name: float(v) for s, v in zip(_DEFINITIONS, vals)}
 
 
 def resolved_gains(gains: Gains, derived: dict[str, float]) -> dict[str, float]:
@@ -75,7 +76,8 @@ def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     """Desired pressures for F_D = 0 [Pa]: the initial chamber pressures of every scenario."""
     p1d, p2d = desired_pressures_unclamped(sp.Integer(0))
     subs = {**{S.PRIMITIVE[n]: v for n, v in parameters.as_dict().items()},
-            **{S.DERIVED[n]: v for n, v in derived_constants(parameters).items()}}
+            **{S.DERIVED[n]: v for n, v in derived_constants(parameters).items()
+               if n in S.DERIVED}}
     return float(p1d.subs(subs)), float(p2d.subs(subs))
 
 

@@ -18,6 +18,7 @@ from .symbols import (
     Ap,
     P,
     P_cr,
+    flow_coeff,
     km1_k,
     kRT,
     psi_lin,
@@ -74,15 +75,14 @@ def orifice_flow(p_a: sp.Expr, p_b: sp.Expr, prog: Program | None = None, tag: s
     """
     forward = p_a >= p_b
     p_up = sp.Piecewise((p_a, forward), (p_b, True))
-    p_down = sp.Piecewise((p_b, forward), (p_a, True))
     direction = sp.Piecewise((1, forward), (-1, True))
-    ratio = p_down / p_up
+    # The ratio is divided out in each branch: p / p is exactly 1 in floating point, so the
+    # flow is exactly zero at equal pressures (p * (1/p) need not be).
+    ratio = sp.Piecewise((p_b / p_a, forward), (p_a / p_b, True))
     if prog is not None:
         p_up = prog.let(f"p_up{tag}", p_up)
-        ratio = prog.let(f"ratio{tag}", p_down / p_up)
-    return direction * P["c_f"] * P["a_valve"] * p_up / sp.sqrt(P["temperature"]) * _psi(
-        ratio, prog, tag
-    )
+        ratio = prog.let(f"ratio{tag}", ratio)
+    return direction * flow_coeff * p_up * _psi(ratio, prog, tag)
 
 
 def valve_ports(mode: sp.Expr, p: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
@@ -112,7 +112,7 @@ def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: st
 
 def pressure_rate(mdot: sp.Expr, p: sp.Expr, volume: sp.Expr, dvolume: sp.Expr) -> sp.Expr:
     """Chamber pressure derivative [Pa/s], (21): kRT/V mdot - k p dV/dt / V."""
-    return kRT / volume * mdot - P["k_gas"] * p * dvolume / volume
+    return (kRT * mdot - P["k_gas"] * p * dvolume) / volume
 
 
 def wall_force(x: sp.Expr) -> sp.Expr:

@@ -1,15 +1,17 @@
 """Every symbol of the model, declared once.
 
-Symbols fall in five groups, which fix the layout of the numeric vectors that the generated
-functions take:
+These groups fix the layout of the numeric vectors that the generated functions take:
 
 * ``PRIMITIVE``: the physical parameters of :class:`pneumodel.parameters.Parameters`;
-* ``DERIVED``: constants computed from the primitives once per run (areas, flow constants,
-  b_min ...), with their defining expressions in :data:`DERIVED_DEFINITIONS`. Keeping them as
-  symbols keeps pow() calls of constants out of the hot loop;
-* ``GAINS``: the controller gains (the union over controllers; unused ones are ignored);
+* ``DERIVED``: constants computed from the primitives once per run (areas, flow constants
+  ...), with their defining expressions in :data:`DERIVED_DEFINITIONS`. Keeping them as
+  symbols keeps pow(), sqrt() and divisions of constants out of the hot loop;
+* ``GAINS``: the controller gains (the union over controllers; unused ones are NaN);
 * ``SETTINGS``: sample time and scenario switches;
+* ``RUN_CONSTANTS``: functions of gains and settings (discrete ESO gains);
 * states and per-sample inputs.
+
+``PREPARATION_DEFINITIONS`` (b_min1, b_min2) are read only while preparing the inputs.
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ P = PRIMITIVE  # short alias used in the model modules
 #: linear segment matches value at FLOW_LINEAR_RATIO and goes to zero at ratio 1.
 FLOW_LINEAR_RATIO = sp.Rational(999, 1000)
 
-A1, A2, Ap, kRT, C1, C2, P_cr, km1_k, psi_lin, b_min1, b_min2, p_avg = _syms(
-    "A1 A2 Ap kRT C1 C2 P_cr km1_k psi_lin b_min1 b_min2 p_avg", **_pos
+A1, A2, Ap, kRT, C1, C2, P_cr, km1_k, psi_lin, flow_coeff, p_avg = _syms(
+    "A1 A2 Ap kRT C1 C2 P_cr km1_k psi_lin flow_coeff p_avg", **_pos
 )
 _k = P["k_gas"]
 DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
@@ -53,14 +55,21 @@ DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     psi_lin: sp.sqrt(2 * _k / (P["r_gas"] * (_k - 1)))
     * FLOW_LINEAR_RATIO ** (1 / _k)
     * sp.sqrt(1 - FLOW_LINEAR_RATIO ** ((_k - 1) / _k)),
+    flow_coeff: P["c_f"] * P["a_valve"] / sp.sqrt(P["temperature"]),  # C_f A_v / sqrt(T) of (24)
+    p_avg: (P["p_atm"] + P["p_sum"]) / 2,
+}
+DERIVED: dict[str, sp.Symbol] = {s.name: s for s in DERIVED_DEFINITIONS}
+
+#: Constants that only the input preparation reads (``b_hat = "b_min"``, thesis (42)); no model
+#: expression uses them, so they are not part of PARAMETER_VECTOR.
+b_min1, b_min2 = _syms("b_min1 b_min2", **_pos)
+PREPARATION_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     b_min1: _k * P["r_gas"] * P["temperature"] / (sp.pi * P["d_piston"] ** 2 / 4 * P["stroke"]),
     b_min2: _k
     * P["r_gas"]
     * P["temperature"]
     / ((sp.pi * P["d_piston"] ** 2 / 4 - sp.pi * P["d_rod"] ** 2 / 4) * P["stroke"]),
-    p_avg: (P["p_atm"] + P["p_sum"]) / 2,
 }
-DERIVED: dict[str, sp.Symbol] = {s.name: s for s in DERIVED_DEFINITIONS}
 
 # --- gains ---------------------------------------------------------------------------------------
 omega_c, omega_o, b_hat1, b_hat2, eta, phi, p_esmc = _syms(
