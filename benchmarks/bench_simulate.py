@@ -1,4 +1,4 @@
-"""Benchmark the thesis free run with ADRC: compiled loop, casadi VM and a plain-Python loop.
+"""Benchmark the thesis free run with ADRC: compiled loop, casadi VM and a plain NumPy loop.
 
 The run is scenario ``free`` (0.6 s at T_s = 1 us, 600 000 controller samples) with the thesis
 preset and its default RK4 substeps. Three ways of simulating the same sampled-data closed loop:
@@ -12,7 +12,7 @@ preset and its default RK4 substeps. Three ways of simulating the same sampled-d
     decimation) shows as the difference.
 (b) casadi VM
     ``simulate(..., compiled=False)``, one run.
-(c) plain NumPy/Python loop
+(c) plain NumPy loop
     A Python ``for`` loop over samples that evaluates the SAME symbolic model (the controller
     sample program and the plant right-hand side program, lambdified with ``modules="math"``),
     with the same RK4 substeps and end-stop projection. It is slow, so only the first
@@ -21,7 +21,7 @@ preset and its default RK4 substeps. Three ways of simulating the same sampled-d
 
 Finally the peak resident memory of a full compiled run is measured in a fresh subprocess.
 Targets (printed as PASS/MISS, never asserted): compiled simulation time <= 0.12 s on one core,
-compiled >= 100x faster than the Python loop, peak memory <= 500 MB.
+compiled >= 100x faster than the NumPy loop, peak memory <= 500 MB.
 
 Run ``python benchmarks/bench_simulate.py`` (full) or ``--quick`` (smoke run).
 """
@@ -29,6 +29,7 @@ Run ``python benchmarks/bench_simulate.py`` (full) or ``--quick`` (smoke run).
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import platform
@@ -38,17 +39,22 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import casadi as ca
 import numpy as np
 import sympy as sp
 
+import pneumodel
 from pneumodel.codegen.compile import NativeCaller, build, compiler, generate_c
 from pneumodel.codegen.functions import (
-    RECORD_NAMES, ModelOptions, chunk_function, model_fingerprint, step_function,
+    RECORD_NAMES,
+    ModelOptions,
+    chunk_function,
+    model_fingerprint,
+    step_function,
 )
 from pneumodel.parameters import Preset, load_preset
 from pneumodel.simulation.inputs import initial_state, parameter_vector, sample_inputs
@@ -62,11 +68,11 @@ from pneumodel.symbolic.program import Program
 CONTROLLER = "adrc"
 SCENARIO = "free"
 #: Targets of the project (SPEC): simulation time of the compiled run, speed-up over the plain
-#: Python loop, peak resident memory of a full run.
+#: NumPy loop, peak resident memory of a full run.
 TARGET_COMPILED_S = 0.12
 TARGET_SPEEDUP = 100.0
 TARGET_MEMORY_MB = 500.0
-#: Trajectory agreement expected between the Python loop and the compiled loop.
+#: Trajectory agreement expected between the NumPy loop and the compiled loop.
 AGREEMENT_TOL = 1e-9
 _IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
 
@@ -213,7 +219,7 @@ def time_vm(setup: RunSetup) -> float:
 
 
 # ------------------------------------------------------------------------------------------------
-# (c) plain Python loop over the lambdified symbolic model
+# (c) plain NumPy loop (Python for-loop, math scalars) over the lambdified symbolic model
 # ------------------------------------------------------------------------------------------------
 def lambdify_program(
     program: Program, args: Sequence[Sequence[sp.Symbol]], outputs: Sequence[sp.Expr]
@@ -241,7 +247,7 @@ def lambdify_program(
     )
 
 
-class PythonLoop:
+class NumpyLoop:
     """Per-sample Python loop of the sampled-data closed loop (the slow reference baseline).
 
     Same semantics as :func:`pneumodel.codegen.functions.step_function`: at each sample the
@@ -296,7 +302,22 @@ class PythonLoop:
         -------
         (records, seconds) : records as 16 x n (rows of ``RECORD_NAMES``) and the wall time of
         the loop (input preparation and record storage included).
+
+        Notes
+        -----
+        The garbage collector is paused during the loop: the growing list of record tuples
+        otherwise triggers collections that cost ~25 % at 20 000 samples. This makes the
+        baseline faster, i.e. the reported speed-up conservative.
         """
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self._run(setup, n)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+
+    def _run(self, setup: RunSetup, n: int) -> tuple[np.ndarray, float]:
         start = time.perf_counter()
         ts = setup.sample_time
         p = tuple(float(v) for v in setup.params)
@@ -400,6 +421,21 @@ def generated_c_profile(options: ModelOptions) -> dict[str, int]:
 # ------------------------------------------------------------------------------------------------
 # report
 # ------------------------------------------------------------------------------------------------
+def source_state(package_dir: Path) -> str:
+    """Git commit of the package source and whether it has uncommitted changes."""
+    try:
+        head = subprocess.run(["git", "-C", str(package_dir), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "-C", str(package_dir), "status", "--porcelain", "."],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "not a git checkout"
+    if head.returncode != 0:
+        return "not a git checkout"
+    changes = "uncommitted changes" if dirty.stdout.strip() else "clean"
+    return f"git {head.stdout.strip()}, {changes}"
+
+
 def machine_facts() -> list[str]:
     """Human-readable description of the machine and the software versions."""
     model = "unknown"
@@ -417,6 +453,8 @@ def machine_facts() -> list[str]:
     nproc = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip()
     cc = compiler()
     return [
+        f"pneumodel {pneumodel.__version__} from {Path(pneumodel.__file__).parent} "
+        f"({source_state(Path(pneumodel.__file__).parent)})",
         f"CPU: {model}; nproc = {nproc or '?'} (os.cpu_count = {os.cpu_count()}, "
         f"usable = {affinity})",
         f"Python {platform.python_version()}, numpy {np.__version__}, sympy {sp.__version__}, "
@@ -425,6 +463,7 @@ def machine_facts() -> list[str]:
 
 
 def _fmt_row(cells: Sequence[str], widths: Sequence[int]) -> str:
+    """One table row: first cell left-aligned, the others right-aligned."""
     return "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths)))
 
 
@@ -438,6 +477,7 @@ def print_table(rows: list[list[str]]) -> None:
 
 
 def verdict(ok: bool) -> str:
+    """"PASS" or "MISS" (targets are reported, never asserted)."""
     return "PASS" if ok else "MISS"
 
 
@@ -449,7 +489,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=None,
                         help="timed repetitions of the compiled run (default 3, quick 1)")
     parser.add_argument("--numpy-samples", type=int, default=None,
-                        help="samples of the Python loop (default 20000, quick 2000)")
+                        help="samples of the NumPy loop (default 20000, quick 2000)")
     parser.add_argument("--no-vm", action="store_true", help="skip the casadi VM run")
     parser.add_argument("--no-memory", action="store_true", help="skip the memory subprocess")
     parser.add_argument("--profile", action="store_true",
@@ -479,8 +519,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("(b) casadi VM: one simulate(compiled=False) run ...", flush=True)
         t_vm = time_vm(setup)
 
-    print(f"(c) Python loop over the lambdified model: {n_py} samples ...", flush=True)
-    loop = PythonLoop(setup.options)
+    print(f"(c) NumPy loop over the lambdified model: {n_py} samples ...", flush=True)
+    loop = NumpyLoop(setup.options)
     py_records, t_py = loop.run(setup, n_py)
     t_py_full = t_py / n_py * n
 
@@ -495,16 +535,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     row("  of which chunk calls", n, t_chunk, t_chunk)
     if t_vm is not None:
         row("casadi VM simulate()", n, t_vm, t_vm)
-    row("Python loop (lambdify, math)", n_py, t_py, t_py_full, " (extrapolated)")
+    row("NumPy loop (lambdify, math)", n_py, t_py, t_py_full, " (extrapolated)")
     print()
     print_table(rows)
-    print(f"Python-loop time for {n} samples is EXTRAPOLATED from {n_py} samples "
-          f"({t_py / n_py * 1e6:.1f} us/sample x {n}).")
+    print(f"NumPy-loop time for {n} samples is EXTRAPOLATED from {n_py} samples "
+          f"({t_py / n_py * 1e6:.1f} us/sample x {n}); ratio = time for {n // 1000}k samples / "
+          f"compiled simulate() time.")
     print(f"Runner overhead outside the C calls: {t_sim - t_chunk:.4f} s "
           f"({(t_sim - t_chunk) / t_sim:.0%} of simulate()).")
 
     print()
-    print(f"Trajectory agreement over the first {n_py} samples (Python loop vs compiled):")
+    print(f"Trajectory agreement over the first {n_py} samples (NumPy loop vs compiled):")
     worst = 0.0
     for name in ("x", "p1", "p2"):
         d = max_relative_difference(py_records[_IDX[name]], comp.records[_IDX[name]])
@@ -526,8 +567,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         mem = measure_memory()
         note = " (earlier child was larger: using the subprocess's own figure)" \
             if mem.contaminated else ""
-        print(f"    RUSAGE_CHILDREN ru_maxrss = {mem.children_mb:.1f} MiB, subprocess "
-              f"RUSAGE_SELF = {mem.self_mb:.1f} MiB{note}")
+        print(f"    RUSAGE_CHILDREN ru_maxrss = {mem.children_mb:.1f} MiB "
+              f"({mem.children_mb * 1.048576:.1f} MB), subprocess RUSAGE_SELF = "
+              f"{mem.self_mb:.1f} MiB{note}")
 
     if args.profile:
         print()
@@ -540,11 +582,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("Targets:")
     print(f"    compiled simulation time {t_sim:.4f} s <= {TARGET_COMPILED_S} s: "
           f"{verdict(t_sim <= TARGET_COMPILED_S)}")
-    print(f"    speed-up vs Python loop {speedup:.0f}x >= {TARGET_SPEEDUP:.0f}x: "
-          f"{verdict(speedup >= TARGET_SPEEDUP)} (Python-loop time extrapolated)")
+    print(f"    speed-up vs NumPy loop {speedup:.0f}x >= {TARGET_SPEEDUP:.0f}x: "
+          f"{verdict(speedup >= TARGET_SPEEDUP)} (NumPy-loop time extrapolated)")
     if mem is not None:
-        print(f"    peak memory {mem.peak_mb:.1f} MiB <= {TARGET_MEMORY_MB:.0f} MB: "
-              f"{verdict(mem.peak_mb <= TARGET_MEMORY_MB)}")
+        peak_mb = mem.peak_mb * 1.048576
+        print(f"    peak memory {peak_mb:.1f} MB <= {TARGET_MEMORY_MB:.0f} MB: "
+              f"{verdict(peak_mb <= TARGET_MEMORY_MB)}")
     return 0
 
 
