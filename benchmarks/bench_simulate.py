@@ -222,7 +222,8 @@ def time_vm(setup: RunSetup) -> float:
 # (c) plain NumPy loop (Python for-loop, math scalars) over the lambdified symbolic model
 # ------------------------------------------------------------------------------------------------
 def lambdify_program(
-    program: Program, args: Sequence[Sequence[sp.Symbol]], outputs: Sequence[sp.Expr]
+    program: Program, args: Sequence[Sequence[sp.Symbol]], outputs: Sequence[sp.Expr],
+    modules: str = "math",
 ) -> Callable[..., list]:
     """One Python function that runs ``program``'s assignments in order and returns ``outputs``.
 
@@ -238,11 +239,12 @@ def lambdify_program(
 
     Returns
     -------
-    callable ``f(*groups) -> list`` of Python floats (``modules="math"``).
+    callable ``f(*groups) -> list`` of floats (``modules``: "math" for Python floats,
+    "numpy" for NumPy scalar functions).
     """
     assignments = list(program.assignments)
     return sp.lambdify(
-        [tuple(g) for g in args], list(outputs), modules="math",
+        [tuple(g) for g in args], list(outputs), modules=modules,
         cse=lambda exprs: (assignments, exprs),
     )
 
@@ -257,24 +259,25 @@ class NumpyLoop:
     Parameters
     ----------
     options : structural model options (as for the compiled functions).
+    modules : "math" (Python floats, the faster baseline) or "numpy" (NumPy functions).
     """
 
-    def __init__(self, options: ModelOptions) -> None:
+    def __init__(self, options: ModelOptions, modules: str = "math") -> None:
         self.substeps = options.substeps
         e = controller_sample(options.controller, options.eso_input, options.impedance_form)
         self._controller = lambdify_program(
             e.program, [S.PLANT_STATE, S.CONTROLLER_STATE, S.SAMPLE_INPUT, S.PARAMETER_VECTOR],
-            e.outputs(),
+            e.outputs(), modules,
         )
         plant = Program()
         rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant)
         self._rhs = lambdify_program(
             plant, [S.PLANT_STATE, (S.mode1, S.mode2), (S.leak1, S.leak2), S.PARAMETER_VECTOR],
-            rhs,
+            rhs, modules,
         )
         self._end_stop = sp.lambdify(
             [tuple(S.PLANT_STATE), tuple(S.PARAMETER_VECTOR)],
-            list(end_stop_projection(S.x, S.v)), modules="math",
+            list(end_stop_projection(S.x, S.v)), modules=modules,
         )
 
     def _rk4(self, s: list[float], modes: tuple, leak: tuple, p: tuple, h: float) -> list[float]:
@@ -519,10 +522,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("(b) casadi VM: one simulate(compiled=False) run ...", flush=True)
         t_vm = time_vm(setup)
 
-    print(f"(c) NumPy loop over the lambdified model: {n_py} samples ...", flush=True)
-    loop = NumpyLoop(setup.options)
-    py_records, t_py = loop.run(setup, n_py)
+    print(f"(c) per-step Python loops over the lambdified model: {n_py} samples each ...",
+          flush=True)
+    py_records, t_py = NumpyLoop(setup.options, "math").run(setup, n_py)
+    # lambdify's numpy printer turns every Piecewise into numpy.select: ~100x slower on scalars,
+    # so this variant runs a tenth of the samples and is not the baseline of the target.
+    n_np = max(1, n_py // 10)
+    np_records, t_np = NumpyLoop(setup.options, "numpy").run(setup, n_np)
     t_py_full = t_py / n_py * n
+    t_np_full = t_np / n_np * n
 
     rows = [["method", "samples run", "time [s]", "us/sample", f"time for {n // 1000}k [s]",
              "ratio vs compiled"]]
@@ -535,12 +543,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     row("  of which chunk calls", n, t_chunk, t_chunk)
     if t_vm is not None:
         row("casadi VM simulate()", n, t_vm, t_vm)
-    row("NumPy loop (lambdify, math)", n_py, t_py, t_py_full, " (extrapolated)")
+    row("Python-float loop (lambdify, math)", n_py, t_py, t_py_full, " (extrapolated)")
+    row("NumPy-function loop (lambdify, numpy)", n_np, t_np, t_np_full, " (extrapolated)")
     print()
     print_table(rows)
-    print(f"NumPy-loop time for {n} samples is EXTRAPOLATED from {n_py} samples "
-          f"({t_py / n_py * 1e6:.1f} us/sample x {n}); ratio = time for {n // 1000}k samples / "
-          f"compiled simulate() time.")
+    print(f"Per-step loop times for {n} samples are EXTRAPOLATED from {n_py} and {n_np} samples "
+          f"(us/sample x {n}); ratio = time for {n // 1000}k samples / compiled simulate() time.")
     print(f"Runner overhead outside the C calls: {t_sim - t_chunk:.4f} s "
           f"({(t_sim - t_chunk) / t_sim:.0%} of simulate()).")
 
@@ -548,7 +556,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"Trajectory agreement over the first {n_py} samples (NumPy loop vs compiled):")
     worst = 0.0
     for name in ("x", "p1", "p2"):
-        d = max_relative_difference(py_records[_IDX[name]], comp.records[_IDX[name]])
+        d = max(max_relative_difference(py_records[_IDX[name]], comp.records[_IDX[name]]),
+                max_relative_difference(np_records[_IDX[name]], comp.records[_IDX[name]][:n_np]))
         worst = max(worst, d)
         print(f"    max relative difference of {name:>2}: {d:.3e}")
     modes_differ = int(np.count_nonzero(
@@ -583,7 +592,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"    compiled simulation time {t_sim:.4f} s <= {TARGET_COMPILED_S} s: "
           f"{verdict(t_sim <= TARGET_COMPILED_S)}")
     print(f"    speed-up vs NumPy loop {speedup:.0f}x >= {TARGET_SPEEDUP:.0f}x: "
-          f"{verdict(speedup >= TARGET_SPEEDUP)} (NumPy-loop time extrapolated)")
+          f"{verdict(speedup >= TARGET_SPEEDUP)} (against the faster of the two per-step loops, "
+          f"the Python-float one, extrapolated; the NumPy-function loop gives "
+          f"{t_np_full / t_sim:.0f}x)")
     if mem is not None:
         peak_mb = mem.peak_mb * 1.048576
         print(f"    peak memory {peak_mb:.1f} MB <= {TARGET_MEMORY_MB:.0f} MB: "

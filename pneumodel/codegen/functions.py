@@ -133,9 +133,10 @@ def step_function(options: ModelOptions) -> ca.Function:
         s_next = rk4_substep(s_next, modes, w[3:5], p, h)
     rec = ca.vertcat(s, w[0], rec_ctrl[0:7], rec_ctrl[7:11])
     assert rec.shape[0] == len(RECORD_NAMES)
-    return ca.Function(
-        "step", [X, w, p], [ca.vertcat(s_next, c_next), rec], ["X", "w", "p"], ["X_next", "rec"]
-    )
+    # Inlining the controller and 4 x substeps plant evaluations repeats subexpressions of the
+    # parameters (and the ports of held valves); cse() shares them: same operations, same result.
+    X_next, rec = ca.cse([ca.vertcat(s_next, c_next), rec])
+    return ca.Function("step", [X, w, p], [X_next, rec], ["X", "w", "p"], ["X_next", "rec"])
 
 
 @cache

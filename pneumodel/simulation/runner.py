@@ -61,6 +61,10 @@ class SimulationResult:
 
 def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float) -> None:
     x, v, p1, p2 = (records[_IDX[n]] for n in ("x", "v", "p1", "p2"))
+    # A few reductions decide the normal case; the masks below only run to locate a failure.
+    if (np.isfinite(records).all() and x.min() >= 0 and x.max() <= stroke
+            and min(p1.min(), p2.min()) > 0 and max(p1.max(), p2.max()) <= p_max):
+        return
     bad = ~np.all(np.isfinite(records), axis=0)
     reasons = [(bad, "non-finite value")]
     reasons += [((x < 0) | (x > stroke), "position outside [0, stroke]")]
@@ -141,7 +145,8 @@ def simulate(
         n_valid = min(CHUNK, n_samples - k0)
         t = (k0 + np.arange(CHUNK)) * ts
         X_end, R = fn(X, sample_inputs(sc, t), p)
-        R = np.asarray(R)[:, :n_valid]
+        # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
+        R = np.ascontiguousarray(R[:, :n_valid])
         _check_chunk(R, k0, ts, stroke, p_max)
         acc.update(k0, R)
         first = (-k0) % stride

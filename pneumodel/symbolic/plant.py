@@ -54,7 +54,15 @@ def _psi(r: sp.Expr, prog: Program | None = None, tag: str = "") -> sp.Expr:
     """
     y = r**km1_k
     if prog is not None:
-        y = prog.let(f"ratio_pow{tag}", y)
+        # Generated code evaluates every Piecewise branch, but this power is used only on the
+        # subsonic one. Elsewhere the ratio is replaced by 1, and the power is written as
+        # exp((k-1)/k log r): libm returns log(1) = 0 and exp(0) = 1 at once, whereas a pow()
+        # costs ~30 ns on every RK4 stage. (Bound as intermediates so sympy cannot fold the
+        # exp-log back into a power.)
+        subsonic_range = sp.And(r > P_cr, r <= FLOW_LINEAR_RATIO)
+        r_used = prog.let(f"ratio_used{tag}", sp.Piecewise((r, subsonic_range), (1, True)))
+        log_r = prog.let(f"log_ratio{tag}", sp.log(r_used))
+        y = prog.let(f"ratio_pow{tag}", sp.exp(km1_k * log_r))
     subsonic = C2 * r / y * sp.sqrt(1 - y)
     linear = psi_lin * (1 - r) / (1 - FLOW_LINEAR_RATIO)
     return sp.Piecewise((C1, r <= P_cr), (subsonic, r <= FLOW_LINEAR_RATIO), (linear, True))
