@@ -12,6 +12,8 @@ import numpy as np  # noqa: E402
 
 from ..simulation.runner import DUTY_BIN, SimulationResult  # noqa: E402
 
+#: Legends sit to the right of the axes, so that they never hide a trace.
+_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
 CONTROLLER_LABELS = {"adrc": "ADRC", "smc": "SMC", "eso-smc": "ESO-based SMC"}
 STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9,
          "axes.titlesize": 10, "legend.fontsize": 8, "legend.framealpha": 0.9}
@@ -28,7 +30,7 @@ def run_figure(result: SimulationResult, path: Path) -> None:
     force = tr["p1"] * d["A1"] - tr["p2"] * d["A2"] - params.p_atm * d["Ap"]
     m = result.metrics
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(5, 1, figsize=(8.0, 10.5), sharex=True,
+        fig, ax = plt.subplots(5, 1, figsize=(10.5, 10.5), sharex=True, layout="constrained",
                                gridspec_kw={"height_ratios": [1.2, 1, 1.2, 1, 1]})
         title = (f"{CONTROLLER_LABELS[result.controller]} — scenario '{result.scenario.name}' "
                  f"(T_s = {result.preset.simulation.sample_time * 1e6:g} µs, "
@@ -40,13 +42,13 @@ def run_figure(result: SimulationResult, path: Path) -> None:
         if result.scenario.wall:
             ax[0].axhline(params.x_obj * 1e3, color="C3", lw=0.8, ls=":", label="wall $x_{obj}$")
         ax[0].set_ylabel("position [mm]")
-        ax[0].legend(loc="upper right", ncol=3)
+        ax[0].legend(**_OUTSIDE)
 
         ax[1].plot(t, force, color="C2", lw=1.0,
                    label=r"pneumatic force $P_1A_1 - P_2A_2 - P_{atm}A_p$")
         ax[1].plot(t, tr["f_l"], color="C3", lw=1.0, label="load force $F_L$")
         ax[1].set_ylabel("force [N]")
-        ax[1].legend(loc="upper right")
+        ax[1].legend(**_OUTSIDE)
 
         for key, des, color, lab in (("p1", "p1_d", "C0", "1"), ("p2", "p2_d", "C1", "2")):
             ax[2].plot(t, tr[key] / 1e3, color=color, lw=0.8, label=f"$P_{lab}$")
@@ -54,23 +56,23 @@ def run_figure(result: SimulationResult, path: Path) -> None:
         ax[2].axhline(params.p_supply / 1e3, color="0.5", lw=0.6, ls=":")
         ax[2].axhline(params.p_atm / 1e3, color="0.5", lw=0.6, ls=":")
         ax[2].set_ylabel("pressure [kPa]")
-        ax[2].legend(loc="upper right", ncol=4)
+        ax[2].legend(**_OUTSIDE)
 
         duty = result.valve_duty
         exc = m["valve_excitations"]
         names = ("V1 supply→1", "V2 1→atm", "V3 supply→2", "V4 2→atm")
         for j in range(4):
             ax[3].step(duty["t"], duty[f"v{j + 1}"] * 100, where="mid", lw=0.9,
-                       label=f"{names[j]} ({exc[j]} on-switches)")
+                       label=f"{names[j]}\n({exc[j]} on-switches)")
         ax[3].set_ylabel(f"open time per\n{DUTY_BIN * 1e3:g} ms [%]")
         ax[3].set_ylim(-3, 103)
-        ax[3].legend(loc="upper right", ncol=2)
+        ax[3].legend(**_OUTSIDE)
 
         ax[4].plot(t, tr["u1"], color="C0", lw=0.6, label="$u_1$ (chamber 1)")
         ax[4].plot(t, tr["u2"], color="C1", lw=0.6, label="$u_2$ (chamber 2)")
         ax[4].set_ylabel("control effort\n$u = \\dot m$ [kg/s]")
         ax[4].set_xlabel("time [s]")
-        ax[4].legend(loc="upper right", ncol=2)
+        ax[4].legend(**_OUTSIDE)
         lim = np.nanpercentile(np.abs(np.concatenate([tr["u1"], tr["u2"]])), 99.5)
         if np.isfinite(lim) and lim > 0:
             ax[4].set_ylim(-1.2 * lim, 1.2 * lim)
@@ -78,8 +80,7 @@ def run_figure(result: SimulationResult, path: Path) -> None:
 
         text = (f"IAE {m['iae_position_m_s']:.3e} m·s   SSE(0.45–0.6 s) "
                 f"{m['sse_position_m']:.2e} m   {m['switches_per_second']:.3g} switches/s")
-        fig.text(0.5, 0.005, text, ha="center", fontsize=8)
-        fig.tight_layout(rect=(0, 0.015, 1, 0.98))
+        ax[4].set_title(text, fontsize=8, loc="left", y=-0.45)
         fig.savefig(path)
         plt.close(fig)
 
