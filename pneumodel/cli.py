@@ -1,4 +1,4 @@
-"""Command-line interface: ``pneumodel derive | simulate``.
+"""Command-line interface: ``pneumodel derive | simulate | compare``.
 
 Errors in the input print one line naming the field and its allowed range and exit with 2;
 a run that diverges or leaves physical bounds prints the time and state and exits with 1.
@@ -58,6 +58,17 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="override a plant/impedance parameter, SI units (repeatable)")
     s.add_argument("--preset", type=Path, default=None, help="preset TOML (default: thesis)")
     s.add_argument("--vm", action="store_true", help="use the casadi VM instead of compiled C")
+
+    c = sub.add_parser("compare", help="thesis gains (and result files) x controllers x "
+                       "scenarios: table, report, figures")
+    c.add_argument("results", nargs="*", type=Path, metavar="RESULT.json",
+                   help="extra gain sets: tune result.json or simulate metrics.json files")
+    c.add_argument("--out", type=Path, default=Path("runs") / "compare",
+                   help="output folder (default: runs/compare)")
+    c.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    c.add_argument("--sweep-times", default=None, metavar="S,S,...",
+                   help="controller periods of the T_s sweep [s], comma separated "
+                        "(default 0.5e-6,1e-6,2e-6,5e-6,1e-5,2e-5; 'none' to skip)")
     return parser
 
 
@@ -151,6 +162,61 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_times(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        times = tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise InputError(f"--sweep-times {text!r}: expected seconds separated by commas") from None
+    bad = [t for t in times if not 0 < t <= 1e-2]
+    if bad:
+        raise InputError(f"--sweep-times {bad[0]:g}: allowed range (0, 0.01] s")
+    return times
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .report.compare import SWEEP_SAMPLE_TIMES, load_gain_set, thesis_gain_set
+    from .report.comparison import write_comparison
+    from .simulation.runner import SimulationFailure
+
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs = {args.jobs}: allowed range [1, inf)")
+    sweep = _parse_times(args.sweep_times)
+    gain_sets = [thesis_gain_set(), *(load_gain_set(p) for p in args.results)]
+    names = [g.name for g in gain_sets]
+    if len(set(names)) != len(names):
+        raise InputError(f"results: two gain sets share the name {names!r}; rename a file")
+    progress, bar = None, None
+    if _interactive():
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        bar = Progress("[progress.description]{task.description}", BarColumn(),
+                       MofNCompleteColumn(), TimeElapsedColumn(), transient=True)
+        tasks: dict[str, int] = {}
+        bar.start()
+
+        def progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
+            bar.update(tasks[stage], completed=done)
+    try:
+        paths = write_comparison(gain_sets, args.out, args.jobs,
+                                 SWEEP_SAMPLE_TIMES if sweep is None else sweep, progress,
+                                 command="pneumodel compare " + " ".join(map(str, args.results)))
+    except SimulationFailure as exc:
+        print(f"pneumodel: {exc}; report not written", file=sys.stderr)
+        return 1
+    finally:
+        if bar is not None:
+            bar.stop()
+    n_fig = len(paths) - 2
+    print(f"wrote {paths['report']} (report), {paths['table']} (table) and {n_fig} figures")
+    return 0
+
+
 def _print_summary(result, paths) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -192,6 +258,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "derive":
             return _cmd_derive(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
         return _cmd_simulate(args)
     except InputError as exc:
         print(f"pneumodel: error: {exc}", file=sys.stderr)

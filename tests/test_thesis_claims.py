@@ -12,6 +12,7 @@ import pytest
 
 from pneumodel.metrics import target_settling_time
 from pneumodel.parameters import CONTROLLERS, load_preset
+from pneumodel.report.thesis import leak_position_shift
 from pneumodel.simulation.runner import simulate
 
 pytestmark = pytest.mark.slow
@@ -62,22 +63,12 @@ def test_wall_holds_piston_with_full_pressures(thesis_runs, controller):
     assert r.metrics["settling_time_s"][0] is None  # never reaches 0.1 m
 
 
-def _leak_shift(result):
-    """Change of the mean position error after the leak (0.55-0.6 s) against before (0.45-0.5 s)."""
-    err = result.trajectory["x"] - result.trajectory["x_d"]
-    t = result.trajectory["t"]
-    after = np.mean(err[(t >= 0.55) & (t < 0.6)])
-    before = np.mean(err[(t >= 0.45) & (t < 0.5)])
-    return float(after - before)
-
-
 def test_leak_smc_keeps_steady_error_observers_do_not(thesis_runs):
-    smc = _leak_shift(thesis_runs[("smc", "leak")])
-    adrc = _leak_shift(thesis_runs[("adrc", "leak")])
-    esmc = _leak_shift(thesis_runs[("eso-smc", "leak")])
-    assert abs(smc) > 5e-6  # thesis: about 0.01 mm
-    assert abs(adrc) < 0.1 * abs(smc)
-    assert abs(esmc) < 0.1 * abs(smc)
+    """Mean position on [0.55, 0.6) s with the leak minus without (the leak's effect alone)."""
+    shift = {c: leak_position_shift(thesis_runs[(c, "leak")], thesis_runs[(c, "free")])
+             for c in CONTROLLERS}
+    assert abs(shift["smc"]) > 1e-5  # thesis: about 0.01 mm
+    assert abs(shift["adrc"]) < 1e-6 and abs(shift["eso-smc"]) < 1e-6
 
 
 @pytest.mark.parametrize("scenario", ["free", "contact", "leak"])

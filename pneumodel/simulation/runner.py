@@ -53,6 +53,7 @@ class SimulationResult:
     metrics: dict
     trajectory: dict[str, np.ndarray]
     valve_duty: dict[str, np.ndarray]
+    window: dict[str, np.ndarray]
     backend: str
     model_hash: str
     wall_time_s: float
@@ -91,6 +92,7 @@ def simulate(
     refine: int = 1,
     compiled: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    window: tuple[float, float] | None = None,
 ) -> SimulationResult:
     """Simulate the sampled-data closed loop.
 
@@ -103,6 +105,8 @@ def simulate(
     refine : multiplies the RK4 substeps per sample (plant resolution) at fixed T_s.
     compiled : use the compiled C loop (True) or the casadi VM (False).
     progress : called as ``progress(samples_done, samples_total)`` after each chunk.
+    window : (t0, t1) [s]: also keep every sample in [t0, t1) in ``result.window`` (for plots
+        of the valve switching, which the decimated trajectory cannot show).
 
     Raises
     ------
@@ -135,6 +139,7 @@ def simulate(
     acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps)
     stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
     kept: list[np.ndarray] = []
+    in_window: list[np.ndarray] = []
     n_bins = int(math.ceil(n_samples * ts / DUTY_BIN - 1e-9))
     duty = np.zeros((4, n_bins))
     bin_count = np.zeros(n_bins)
@@ -151,6 +156,10 @@ def simulate(
         acc.update(k0, R)
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
+        if window is not None:
+            sel = (t[:n_valid] >= window[0]) & (t[:n_valid] < window[1])
+            if np.any(sel):
+                in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
         bins = np.minimum(((k0 + np.arange(n_valid)) * ts / DUTY_BIN).astype(np.int64), n_bins - 1)
         states = valve_states(R[_IDX["mode1"]], R[_IDX["mode2"]])
         for j in range(4):
@@ -170,9 +179,13 @@ def simulate(
     duty /= np.maximum(bin_count, 1)
     metrics = acc.result()
     metrics["wall_time_s"] = wall
+    window_data: dict[str, np.ndarray] = {}
+    if in_window:
+        w_arr = np.hstack(in_window)
+        window_data = {"t": w_arr[0], **{n: w_arr[i + 1] for i, n in enumerate(RECORD_NAMES)}}
     return SimulationResult(
         controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
-        trajectory=trajectory,
+        trajectory=trajectory, window=window_data,
         valve_duty={"t": (np.arange(n_bins) + 0.5) * DUTY_BIN,
                     **{f"v{j + 1}": duty[j] for j in range(4)}},
         backend=built.origin if built.origin == "vm" else "compiled",

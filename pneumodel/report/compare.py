@@ -1,0 +1,225 @@
+"""Runs behind `pneumodel compare`: gain sets x controllers x scenarios, and the T_s sweep.
+
+A *gain set* is a named source of gains: ``thesis`` (the preset's Table II gains) or a result
+file (a `pneumodel tune` result.json with ``controller`` and ``tuned.gains``, or a `simulate`
+metrics.json with ``controller`` and ``gains``). Runs go to a process pool; each run is
+deterministic and results are ordered by job, so the output does not depend on ``jobs``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..parameters import CONTROLLERS, InputError, load_preset
+from ..simulation.scenarios import SCENARIOS
+
+#: Full-resolution windows kept for the valve-switching figures, per scenario [s].
+VALVE_WINDOWS: dict[str, tuple[float, float]] = {
+    "free": (0.45, 0.4505),
+    "contact": (0.1, 0.1005),
+    "impedance-variation": (0.45, 0.4505),
+    "leak": (0.4998, 0.5003),
+}
+#: Controller periods of the T_s sweep [s]; the plant step stays <= SWEEP_MAX_STEP.
+SWEEP_SAMPLE_TIMES: tuple[float, ...] = (0.5e-6, 1e-6, 2e-6, 5e-6, 10e-6, 20e-6)
+SWEEP_MAX_STEP = 0.5e-6
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """Named gains for some controllers: ``gains[controller]`` maps gain name to value."""
+
+    name: str
+    gains: dict[str, dict[str, float | str]]
+    source: str
+
+
+@dataclass
+class RunSummary:
+    """What the report needs of one run (picklable: crosses the process pool)."""
+
+    gain_set: str
+    controller: str
+    scenario: str
+    gains: dict
+    metrics: dict
+    sample_time: float
+    substeps: int
+    parameters: dict
+    model_hash: str
+    trajectory: dict[str, np.ndarray] = field(repr=False)
+    window: dict[str, np.ndarray] = field(repr=False)
+    valve_duty: dict[str, np.ndarray] = field(repr=False)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """Switching of one controller at one T_s (free scenario, thesis gains)."""
+
+    controller: str
+    sample_time: float
+    substeps: int
+    switches_per_second: float | None  # None: the run failed (unstable at this T_s)
+    iae_position_m_s: float | None
+    failure: str | None = None
+
+
+def thesis_gain_set() -> GainSet:
+    """The Table II gains of the built-in preset."""
+    preset = load_preset()
+    return GainSet("thesis", {c: preset.gains[c].as_dict() for c in CONTROLLERS}, "preset")
+
+
+def load_gain_set(path: str | Path) -> GainSet:
+    """Read a gain set from a tune result.json or a simulate metrics.json."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    controller = doc.get("controller")
+    if controller not in CONTROLLERS:
+        raise InputError(f"{path}: 'controller' must be one of {', '.join(CONTROLLERS)}")
+    gains = (doc.get("tuned") or {}).get("gains") or doc.get("gains")
+    if not isinstance(gains, dict):
+        raise InputError(f"{path}: no 'tuned.gains' or 'gains' object")
+    load_preset().with_overrides(controller, gains=gains)  # validates names and ranges
+    return GainSet(path.stem, {controller: dict(gains)}, str(path))
+
+
+@dataclass(frozen=True)
+class Job:
+    """One simulation of the comparison."""
+
+    gain_set: str
+    controller: str
+    scenario: str
+    gains: dict
+    settings: dict = field(default_factory=dict)
+
+
+def jobs_for(
+    gain_sets: Sequence[GainSet], scenarios: Sequence[str] = tuple(SCENARIOS)
+) -> list[Job]:
+    """Every (gain set, controller it has, scenario), in a fixed order."""
+    return [
+        Job(g.name, c, s, g.gains[c])
+        for g in gain_sets
+        for c in CONTROLLERS
+        if c in g.gains
+        for s in scenarios
+    ]
+
+
+def run_job(job: Job) -> RunSummary:
+    """Simulate one job (top level, so that worker processes can pickle it)."""
+    from ..simulation.runner import simulate
+
+    r = simulate(
+        job.controller,
+        job.scenario,
+        gains=job.gains,
+        settings=job.settings,
+        window=VALVE_WINDOWS.get(job.scenario),
+    )
+    return RunSummary(
+        gain_set=job.gain_set,
+        controller=job.controller,
+        scenario=job.scenario,
+        gains=r.preset.gains[job.controller].as_dict(),
+        metrics=r.metrics,
+        sample_time=r.preset.simulation.sample_time,
+        substeps=r.info["substeps"],
+        parameters=r.preset.parameters.as_dict(),
+        model_hash=r.model_hash,
+        trajectory=r.trajectory,
+        window=r.window,
+        valve_duty=r.valve_duty,
+    )
+
+
+def sweep_jobs(
+    controllers: Sequence[str] = CONTROLLERS, sample_times: Sequence[float] = SWEEP_SAMPLE_TIMES
+) -> list[Job]:
+    """The T_s sweep: free scenario, thesis gains, plant step <= SWEEP_MAX_STEP."""
+    thesis = thesis_gain_set()
+    return [
+        Job(
+            "thesis",
+            c,
+            "free",
+            thesis.gains[c],
+            {"sample_time": ts, "substeps": max(1, math.ceil(ts / SWEEP_MAX_STEP - 1e-9))},
+        )
+        for c in controllers
+        for ts in sample_times
+    ]
+
+
+def run_sweep_job(job: Job) -> SweepPoint:
+    """One sweep point; a failed (unstable) run is a point without a value, not an error."""
+    from ..simulation.runner import SimulationFailure, simulate
+
+    ts, n = job.settings["sample_time"], job.settings["substeps"]
+    try:
+        r = simulate(job.controller, "free", gains=job.gains, settings=job.settings)
+    except SimulationFailure as exc:
+        return SweepPoint(job.controller, ts, n, None, None, str(exc))
+    return SweepPoint(
+        job.controller, ts, n, r.metrics["switches_per_second"], r.metrics["iae_position_m_s"]
+    )
+
+
+def _prebuild(jobs: Sequence[Job]) -> None:
+    """Compile every needed loop once in this process, so workers only load from the cache."""
+    from ..codegen.compile import build
+    from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
+    from ..simulation.runner import CHUNK
+
+    sim = load_preset().simulation
+    seen = set()
+    for job in jobs:
+        n = int(job.settings.get("substeps", sim.substeps))
+        options = ModelOptions(job.controller, sim.eso_input, sim.impedance_form, n)
+        if options not in seen:
+            seen.add(options)
+            build(chunk_function(options, CHUNK), model_fingerprint(options))
+
+
+def run_parallel(
+    fn: Callable,
+    jobs: Sequence[Job],
+    n_jobs: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list:
+    """``[fn(job) for job in jobs]`` on a process pool of ``n_jobs`` (default: cores)."""
+    _prebuild(jobs)
+    n_jobs = n_jobs or os.cpu_count() or 1
+    if n_jobs < 1:
+        raise InputError(f"--jobs = {n_jobs}: allowed range [1, inf)")
+    results = [None] * len(jobs)
+    if n_jobs == 1:
+        for i, job in enumerate(jobs):
+            results[i] = fn(job)
+            if progress:
+                progress(i + 1, len(jobs))
+        return results
+    with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+        futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+        done = 0
+        for future in as_completed(futures):
+            results[futures[future]] = future.result()
+            done += 1
+            if progress:
+                progress(done, len(jobs))
+    return results

@@ -1,0 +1,64 @@
+"""`pneumodel compare` end to end: run the matrix and the sweep, write table, figures, report."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .compare import (
+    SWEEP_SAMPLE_TIMES,
+    GainSet,
+    jobs_for,
+    run_job,
+    run_parallel,
+    run_sweep_job,
+    sweep_jobs,
+)
+from .markdown import render_report, write_report
+from .table import write_table
+from .thesis import evaluate_claims
+
+
+def write_comparison(
+    gain_sets: Sequence[GainSet],
+    out_dir: Path,
+    jobs: int | None = None,
+    sweep_times: Sequence[float] = SWEEP_SAMPLE_TIMES,
+    progress: Callable[[str, int, int], None] | None = None,
+    command: str = "pneumodel compare",
+) -> dict[str, Path]:
+    """Run every gain set x controller x scenario and the T_s sweep; write the report.
+
+    Parameters
+    ----------
+    gain_sets : the gain sets (the first should be ``thesis``: the claims are judged on it).
+    out_dir : output folder (created). jobs : worker processes (default: cores).
+    sweep_times : controller periods of the sweep [s] (empty: no sweep).
+    progress : ``progress(stage, done, total)`` after each run.
+
+    Returns
+    -------
+    paths of ``table``, ``report`` and every figure.
+    """
+    from .thesis_figures import thesis_figures
+
+    def stage(name: str):
+        return None if progress is None else (lambda d, t: progress(name, d, t))
+
+    runs = run_parallel(run_job, jobs_for(gain_sets), jobs, stage("runs"))
+    sweep = (
+        run_parallel(run_sweep_job, sweep_jobs(sample_times=sweep_times), jobs, stage("T_s sweep"))
+        if sweep_times
+        else []
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {"table": out_dir / "table.csv", "report": out_dir / "report.md"}
+    write_table(runs, paths["table"])
+    figures = (
+        thesis_figures(runs, sweep, out_dir / "figures")
+        if any(g.name == "thesis" for g in gain_sets)
+        else {}
+    )
+    claims = evaluate_claims(runs) if figures else []
+    write_report(render_report(runs, sweep, claims, figures, out_dir, command), paths["report"])
+    return {**paths, **figures}
