@@ -72,7 +72,9 @@ class MetricsAccumulator:
             float(np.sum((records[_IDX["p2"]] - records[_IDX["p2_d"]]) ** 2)),
         ]
         self._n += n
-        win = (t >= SSE_WINDOW[0]) & (t < SSE_WINDOW[1])
+        # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
+        half = ts / 2
+        win = (t >= SSE_WINDOW[0] - half) & (t < SSE_WINDOW[1] - half)
         self._sse_sum += float(np.sum(err[win]))
         self._sse_n += int(np.count_nonzero(win))
 
@@ -89,7 +91,7 @@ class MetricsAccumulator:
         for j, (start, target) in enumerate(self.reference_steps):
             band = SETTLING_BAND * abs(target - previous_target)
             previous_target = target
-            sel = (t >= start) & (t < starts[j + 1])
+            sel = (t >= start - half) & (t < starts[j + 1] - half)
             if not np.any(sel):
                 continue
             outside = np.abs(x[sel] - target) > band

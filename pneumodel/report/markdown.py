@@ -23,8 +23,8 @@ FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
     ("fig23_steady_state_error", "Fig. 23: position error on [0.45, 0.6] s."),
     ("fig24_force", "Fig. 24: pneumatic force, free motion."),
     ("fig25_pressures", "Fig. 25: desired and actual chamber pressures, free motion."),
-    ("fig26_valves", "Fig. 26: chamber-1 valve states at full resolution (0.5 ms window)."),
-    ("fig26b_valve_duty", "Fig. 26 (cont.): chamber-1 valve duty per millisecond, whole run."),
+    ("fig26_valves", "Fig. 26: chamber-1 valve states at full resolution (0.5 ms window, left) "
+     "and the fraction of each millisecond each valve is open over the whole run (right)."),
     ("fig27_control_effort", "Fig. 27: control effort u1, free motion."),
     ("fig28_eso_estimate", "Fig. 28: ESO estimate z1 against P1."),
     ("fig29_contact_position", "Fig. 29: position with the wall at 0.08 m."),
@@ -70,12 +70,13 @@ def _sweep_table(sweep: list[SweepPoint]) -> list[str]:
     times = sorted({p.sample_time for p in sweep})
     ctrls = [c for c in LABEL if any(p.controller == c for p in sweep)]
     lines = ["| T_s [µs] | plant steps per sample | "
-             + " | ".join(f"{LABEL[c]} switches/s" for c in ctrls) + " |",
+             + " | ".join(f"{LABEL[c]} switches/s (IAE [m s])" for c in ctrls) + " |",
              "|---|---|" + "---|" * len(ctrls)]
     for ts in times:
         pts = {p.controller: p for p in sweep if p.sample_time == ts}
         cells = [("unstable" if pts[c].switches_per_second is None
-                  else f"{pts[c].switches_per_second:.4g}") if c in pts else "" for c in ctrls]
+                  else f"{pts[c].switches_per_second:.4g} ({pts[c].iae_position_m_s:.3e})")
+                 if c in pts else "" for c in ctrls]
         n = next(iter(pts.values())).substeps
         lines.append(f"| {ts * 1e6:g} | {n} | " + " | ".join(cells) + " |")
     return lines
@@ -135,9 +136,10 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         "with the 80 mm orifice of Table I (2.2 kg/s choked) one sample of an open valve moves "
         "chamber 1's pressure by ~80 kPa at x = 0.01 m, more than any controller's error band, "
         "so the valves switch every few samples. The number of switches is then set by the "
-        "sample time, not by the controller: below, the switching rate of the free run falls "
-        "in proportion to 1/T_s for all three controllers, while the tracking (IAE) barely "
-        "changes. The thesis ran Simulink with an unstated solver step; its counts "
+        "sample time more than by the controller: below, the switching rate of the free run "
+        "falls in proportion to 1/T_s for ADRC and SMC (and more slowly for ESO-SMC), "
+        "while the tracking (IAE) barely changes up to 10 µs. The thesis ran Simulink with an "
+        "unstated solver step; its counts "
         "(e.g. 833 chamber-1 excitations in 0.6 s for ADRC, 1.4 per ms) correspond to an "
         "effective switching period of about a millisecond. What can be compared is the order "
         "of the controllers, which the claims table checks.",

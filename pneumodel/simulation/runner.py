@@ -157,7 +157,8 @@ def simulate(
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
         if window is not None:
-            sel = (t[:n_valid] >= window[0]) & (t[:n_valid] < window[1])
+            # Half a sample of tolerance: k * T_s may round just below a window edge.
+            sel = (t[:n_valid] >= window[0] - ts / 2) & (t[:n_valid] < window[1] - ts / 2)
             if np.any(sel):
                 in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
         bins = np.minimum(((k0 + np.arange(n_valid)) * ts / DUTY_BIN).astype(np.int64), n_bins - 1)

@@ -1,0 +1,70 @@
+"""thesis_figures writes every documented figure as a PNG, from small synthetic runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pneumodel.codegen.functions import RECORD_NAMES
+from pneumodel.report.compare import VALVE_WINDOWS, RunSummary, SweepPoint
+from pneumodel.report.thesis_figures import FIGURE_KEYS, thesis_figures
+
+EXPECTED_KEYS = [
+    "fig22_position", "fig23_steady_state_error", "fig24_force", "fig25_pressures",
+    "fig26_valves", "fig27_control_effort", "fig28_eso_estimate",
+    "fig29_contact_position", "fig30_contact_force", "fig31_contact_pressures",
+    "fig32_contact_valves", "fig33_variation_position", "fig34_variation_pressures",
+    "fig35_variation_effort", "fig36_variation_force", "fig37_leak_position",
+    "fig38_leak_pressures", "fig39_leak_effort", "fig40_leak_valves", "fig_ts_sweep",
+]
+PARAMETERS = {"p_atm": 101352.0, "p_supply": 758423.0, "x_obj": 0.08, "d_piston": 0.02,
+              "d_rod": 0.008, "m_tilde": 0.1, "b_tilde": 500.0, "k_tilde": 62500.0}
+
+
+def _records(t: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Plausible-looking columns for the sample times t [s] (SI units)."""
+    x_d = np.where(t < 0.2, 0.1, np.where(t < 0.4, 0.01, 0.03))
+    data = {"t": t, "x_d": x_d, "x": x_d + 1e-5 * rng.standard_normal(t.size)}
+    for name in RECORD_NAMES:
+        if name.startswith("p") or name.startswith("z1"):
+            data.setdefault(name, 3e5 + 2e4 * rng.standard_normal(t.size))
+        elif name.startswith("mode"):
+            data.setdefault(name, rng.choice([-1.0, 0.0, 1.0], t.size))
+        else:
+            data.setdefault(name, rng.standard_normal(t.size))
+    return data
+
+
+def _run(controller: str, scenario: str, rng: np.random.Generator) -> RunSummary:
+    w0, w1 = VALVE_WINDOWS[scenario]
+    duty_t = (np.arange(12) + 0.5) * 0.05
+    return RunSummary(
+        gain_set="thesis", controller=controller, scenario=scenario, gains={},
+        metrics={"sse_position_m": -2e-6, "settling_time_s": [0.026, None, 0.019],
+                 "chamber1_excitations": 1234, "max_wall_force_n": 10.0,
+                 "rms_pressure_error_pa": [2e4, 8e3], "valve_excitations": [1, 2, 3, 4]},
+        sample_time=1e-6, substeps=2, parameters=PARAMETERS, model_hash="x",
+        trajectory=_records(np.linspace(0.0, 0.6, 200), rng),
+        window=_records(np.linspace(w0, w1, 50, endpoint=False), rng),
+        valve_duty={"t": duty_t, **{f"v{j}": rng.uniform(0, 1, duty_t.size) for j in (1, 2, 3, 4)}},
+    )
+
+
+def test_thesis_figures_writes_every_png(tmp_path):
+    rng = np.random.default_rng(0)
+    runs = [_run(c, s, rng) for c in ("adrc", "eso-smc", "smc")
+            for s in ("free", "contact", "impedance-variation", "leak")]
+    runs.append(_run("adrc", "free", rng))  # another gain set: ignored
+    runs[-1].gain_set = "other"
+    sweep = [SweepPoint(c, ts, 1, 1e5 / (ts * 1e6), 0.003) for c in ("adrc", "eso-smc", "smc")
+             for ts in (1e-6, 5e-6)]
+    sweep.append(SweepPoint("smc", 2e-5, 40, None, None, "unstable"))
+
+    paths = thesis_figures(runs, sweep, tmp_path / "figs")
+
+    assert list(FIGURE_KEYS) == EXPECTED_KEYS
+    assert list(paths) == EXPECTED_KEYS
+    for key, path in paths.items():
+        assert path == tmp_path / "figs" / f"{key}.png"
+        data = path.read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", key
+        assert len(data) > 10_000, key
