@@ -147,8 +147,8 @@ def evaluate_claims(runs: list[RunSummary]) -> list[Claim]:
             Claim(
                 fig,
                 f"ADRC and ESO-SMC excite the chamber-1 valves less than SMC ({scen}; "
-                "far less in the thesis: "
-                f"thesis {th['adrc']} / {th['eso-smc']} / {th['smc']}).",
+                "far less in the thesis, "
+                f"{th['adrc']} / {th['eso-smc']} / {th['smc']}).",
                 HOLDS if order else FAILS,
                 "ours (ADRC / ESO-SMC / SMC): "
                 + " / ".join(str(ours[c]) for c in C)
