@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Derivation, check_equal, eq
+from pneumodel.derive import Derivation, check_equal, eq, run_as_script
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.plant import chamber_volumes, plant_rhs, pressure_rate
 from pneumodel.symbolic.program import Program
@@ -174,7 +174,4 @@ def derive() -> Derivation:
 
 
 if __name__ == "__main__":
-    d = derive()
-    print(d.markdown)
-    for c in d.checks:
-        print(c)
+    run_as_script(derive)

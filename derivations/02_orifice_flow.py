@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, eq
+from pneumodel.derive import Check, Derivation, check_equal, eq, run_as_script
 from pneumodel.parameters import load_preset
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.plant import _psi, orifice_flow, subsonic_flow_function
@@ -180,7 +180,4 @@ def derive() -> Derivation:
 
 
 if __name__ == "__main__":
-    d = derive()
-    print(d.markdown)
-    for c in d.checks:
-        print(c)
+    run_as_script(derive)

@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq
+from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq, run_as_script
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.controllers import eso_gains_continuous, eso_gains_discrete, eso_update
 
@@ -152,7 +152,4 @@ def derive() -> Derivation:
 
 
 if __name__ == "__main__":
-    d = derive()
-    print(d.markdown)
-    for c in d.checks:
-        print(c)
+    run_as_script(derive)

@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from pneumodel.derive import Check, Derivation, check_equal, eq
+from pneumodel.derive import Check, Derivation, check_equal, eq, run_as_script
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.closed_loop import controller_sample
 from pneumodel.symbolic.controllers import sat, smc_law, smc_terms
@@ -208,7 +208,4 @@ def derive() -> Derivation:
 
 
 if __name__ == "__main__":
-    d = derive()
-    print(d.markdown)
-    for c in d.checks:
-        print(c)
+    run_as_script(derive)

@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from .parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
@@ -25,6 +26,28 @@ class _Parser(argparse.ArgumentParser):
 
 def _interactive() -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+@contextmanager
+def _progress() -> Iterator[Callable[[str, int, int], None] | None]:
+    """A rich progress display in a terminal: yields ``report(task, done, total)``; under CI or
+    without a terminal yields None (quiet)."""
+    if not _interactive():
+        yield None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    bar = Progress("[progress.description]{task.description}", BarColumn(),
+                   MofNCompleteColumn(), TimeElapsedColumn(), transient=True)
+    tasks: dict[str, int] = {}
+
+    def report(task: str, done: int, total: int) -> None:
+        if task not in tasks:
+            tasks[task] = bar.add_task(task, total=total)
+        bar.update(tasks[task], completed=done)
+
+    with bar:
+        yield report
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -137,26 +160,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     preset = load_preset(args.preset)
     out = args.out or Path("runs") / f"{args.controller}-{args.scenario}"
 
-    progress_cb, progress = None, None
-    if _interactive():
-        from rich.progress import BarColumn, Progress, TimeRemainingColumn
-
-        progress = Progress("[progress.description]{task.description}", BarColumn(),
-                            "{task.percentage:>3.0f}%", TimeRemainingColumn(), transient=True)
-        task = progress.add_task(f"{args.controller} / {args.scenario}", total=1.0)
-        progress.start()
-
-        def progress_cb(done: int, total: int) -> None:
-            progress.update(task, completed=done / total)
-    try:
-        result = simulate(args.controller, args.scenario, preset, params, gains, settings,
-                          refine=args.refine, compiled=not args.vm, progress=progress_cb)
-    except SimulationFailure as exc:
-        print(f"pneumodel: {exc}; no results written", file=sys.stderr)
-        return 1
-    finally:
-        if progress is not None:
-            progress.stop()
+    task = f"{args.controller} / {args.scenario}"
+    with _progress() as report:
+        on_chunk = None if report is None else (lambda done, total: report(task, done, total))
+        try:
+            result = simulate(args.controller, args.scenario, preset, params, gains, settings,
+                              refine=args.refine, compiled=not args.vm, progress=on_chunk)
+        except SimulationFailure as exc:
+            print(f"pneumodel: {exc}; no results written", file=sys.stderr)
+            return 1
     paths = write_run(result, out)
     _print_summary(result, paths)
     return 0
@@ -189,29 +201,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     names = [g.name for g in gain_sets]
     if len(set(names)) != len(names):
         raise InputError(f"results: two gain sets share the name {names!r}; rename a file")
-    progress, bar = None, None
-    if _interactive():
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
-        bar = Progress("[progress.description]{task.description}", BarColumn(),
-                       MofNCompleteColumn(), TimeElapsedColumn(), transient=True)
-        tasks: dict[str, int] = {}
-        bar.start()
-
-        def progress(stage: str, done: int, total: int) -> None:
-            if stage not in tasks:
-                tasks[stage] = bar.add_task(stage, total=total)
-            bar.update(tasks[stage], completed=done)
-    try:
-        paths = write_comparison(gain_sets, args.out, args.jobs,
-                                 SWEEP_SAMPLE_TIMES if sweep is None else sweep, progress,
-                                 command="pneumodel compare " + " ".join(map(str, args.results)))
-    except SimulationFailure as exc:
-        print(f"pneumodel: {exc}; report not written", file=sys.stderr)
-        return 1
-    finally:
-        if bar is not None:
-            bar.stop()
+    with _progress() as report:
+        try:
+            paths = write_comparison(
+                gain_sets, args.out, args.jobs, SWEEP_SAMPLE_TIMES if sweep is None else sweep,
+                report, command="pneumodel compare " + " ".join(map(str, args.results)),
+            )
+        except SimulationFailure as exc:
+            print(f"pneumodel: {exc}; report not written", file=sys.stderr)
+            return 1
     n_fig = len(paths) - 2
     print(f"wrote {paths['report']} (report), {paths['table']} (table) and {n_fig} figures")
     return 0

@@ -63,6 +63,14 @@ def eq(lhs, rhs) -> str:
     return f"$$ {left} = {right} $$"
 
 
+def run_as_script(derive) -> None:
+    """``python derivations/NN_x.py``: print the derivation's Markdown and its checks."""
+    d = derive()
+    print(d.markdown)
+    for c in d.checks:
+        print(f"[{'x' if c.passed else ' '}] {c.description}")
+
+
 def find_derivations_dir(explicit: str | Path | None = None) -> Path | None:
     """``derivations/`` of the source tree: explicit path, $PNEUMODEL_DERIVATIONS, ./derivations,
     or next to the package (editable install); None if none exists."""

@@ -6,16 +6,11 @@ import numpy as np
 
 from pneumodel.codegen.functions import RECORD_NAMES
 from pneumodel.report.compare import VALVE_WINDOWS, RunSummary, SweepPoint
+from pneumodel.report.markdown import FIGURE_CAPTIONS
 from pneumodel.report.thesis_figures import FIGURE_KEYS, thesis_figures
 
-EXPECTED_KEYS = [
-    "fig22_position", "fig23_steady_state_error", "fig24_force", "fig25_pressures",
-    "fig26_valves", "fig27_control_effort", "fig28_eso_estimate",
-    "fig29_contact_position", "fig30_contact_force", "fig31_contact_pressures",
-    "fig32_contact_valves", "fig33_variation_position", "fig34_variation_pressures",
-    "fig35_variation_effort", "fig36_variation_force", "fig37_leak_position",
-    "fig38_leak_pressures", "fig39_leak_effort", "fig40_leak_valves", "fig_ts_sweep",
-]
+# The report's captions are the documented list (plus the sweep, which the report shows apart).
+EXPECTED_KEYS = [key for key, _ in FIGURE_CAPTIONS] + ["fig_ts_sweep"]
 PARAMETERS = {"p_atm": 101352.0, "p_supply": 758423.0, "x_obj": 0.08, "d_piston": 0.02,
               "d_rod": 0.008, "m_tilde": 0.1, "b_tilde": 500.0, "k_tilde": 62500.0}
 
