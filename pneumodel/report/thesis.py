@@ -85,6 +85,7 @@ def evaluate_claims(runs: list[RunSummary]) -> list[Claim]:
     )
 
     sse = {c: m[(c, "free")]["sse_position_m"] for c in C}
+    tail_mean = {c: float(np.mean(_tr(R[(c, "free")], "x", 0.5, 0.6)) - 0.03) for c in C}
     out.append(
         Claim(
             "IV-B.1, Fig. 23",
@@ -93,10 +94,13 @@ def evaluate_claims(runs: list[RunSummary]) -> list[Claim]:
             HOLDS if abs(sse["smc"]) > max(abs(sse["adrc"]), abs(sse["eso-smc"])) else FAILS,
             "ours: "
             + ", ".join(f"{c} {v:.2e} m" for c, v in sse.items())
-            + f". SMC's error is {'below' if sse['smc'] < 0 else 'above'} the reference here. The "
-            "values are not comparable: one 1 us sample of open valve moves P1 by ~80 kPa, and the "
-            "relay limit cycle this causes biases the position by micrometres, far above the "
-            "thesis's nanometres.",
+            + f". SMC's error is {'below' if sse['smc'] < 0 else 'above'} the reference here. "
+            "ADRC's and ESO-SMC's means are mostly the tail of the 0.4 s step; on [0.5, 0.6) s "
+            "they are "
+            + ", ".join(f"{c} {tail_mean[c]:.1e} m" for c in ("adrc", "eso-smc"))
+            + ". The values are not comparable: one 1 us sample of open valve moves P1 by "
+            "~80 kPa, and the relay limit cycle this causes biases SMC's position by "
+            "micrometres, far above the thesis's nanometres.",
         )
     )
 
