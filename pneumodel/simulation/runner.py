@@ -19,7 +19,7 @@ from ..codegen.functions import (
     model_fingerprint,
 )
 from ..metrics import MetricsAccumulator, valve_states
-from ..parameters import Preset, load_preset
+from ..parameters import InputError, Preset, load_preset
 from .inputs import initial_state, parameter_vector, sample_inputs
 from .scenarios import Scenario, get_scenario
 
@@ -115,8 +115,6 @@ def simulate(
     sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
     base = preset if preset is not None else load_preset()
     if not isinstance(refine, int) or refine < 1 or refine > 64:
-        from ..parameters import InputError
-
         raise InputError(f"refine = {refine}: allowed range [1, 64] (integer)")
     merged_params = {**dict(sc.parameter_overrides), **(params or {})}
     cfg = base.with_overrides(controller, merged_params, gains, settings)
