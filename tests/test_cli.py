@@ -157,3 +157,23 @@ def test_derive_builds_and_then_reuses_the_compiled_loops(tmp_path, monkeypatch,
     assert main(["derive"]) == 0
     second = capsys.readouterr().out
     assert first.count("compiled") >= 3 and second.count("from cache") == 3
+
+
+@pytest.mark.slow
+def test_eso_input_and_impedance_form_options(tmp_path):
+    docs = {}
+    for name, extra in (("base", []), ("delivered", ["--eso-input", "delivered"]),
+                        ("passive", ["--impedance-form", "passive"])):
+        out = tmp_path / name
+        assert main(["simulate", "--controller", "adrc", "--scenario", "contact", "--out",
+                     str(out), *extra]) == 0
+        docs[name] = json.loads((out / "metrics.json").read_text())
+    assert docs["delivered"]["settings"]["eso_input"] == "delivered"
+    assert docs["passive"]["settings"]["impedance_form"] == "passive"
+    hashes = {d["model_hash"] for d in docs.values()}
+    assert len(hashes) == 3
+    # Feeding the ESO the delivered flow changes the switching; at this stiff wall both
+    # impedance forms saturate (P1 = P_s, P2 = P_atm) and hold the piston at x_obj alike.
+    assert docs["delivered"]["valve_excitations"] != docs["base"]["valve_excitations"]
+    assert docs["passive"]["max_wall_force_n"] == pytest.approx(docs["base"]["max_wall_force_n"],
+                                                                rel=0.05)
