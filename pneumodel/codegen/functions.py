@@ -53,7 +53,7 @@ class ModelOptions:
         return f"{self.controller}-{self.eso_input}-{self.impedance_form}-n{self.substeps}"
 
 
-class _Sym:
+class CasadiSymbols:
     """casadi SX counterparts of the sympy symbols, grouped as the function inputs."""
 
     def __init__(self) -> None:
@@ -74,7 +74,7 @@ class _Sym:
 @cache
 def plant_rhs_function() -> ca.Function:
     """Plant derivative with the valve modes and leak flows held."""
-    z = _Sym()
+    z = CasadiSymbols()
     leak = ca.SX.sym("leak", 2)
     z.mapping[S.leak1], z.mapping[S.leak2] = leak[0], leak[1]
     prog = Program()
@@ -87,7 +87,7 @@ def plant_rhs_function() -> ca.Function:
 
 @cache
 def end_stop_function() -> ca.Function:
-    z = _Sym()
+    z = CasadiSymbols()
     xs, vs = to_casadi(end_stop_projection(S.x, S.v), z.mapping)
     return ca.Function("end_stop", [z.s, z.p], [ca.vertcat(xs, vs, z.s[2], z.s[3])])
 
@@ -95,7 +95,7 @@ def end_stop_function() -> ca.Function:
 @cache
 def controller_function(controller: str, eso_input: str, impedance_form: str) -> ca.Function:
     """One controller sample: next controller state and the recorded quantities."""
-    z = _Sym()
+    z = CasadiSymbols()
     e = controller_sample(controller, eso_input, impedance_form)
     out = program_to_casadi(e.program, e.outputs(), z.mapping)
     c_next = ca.vertcat(*out[:6])

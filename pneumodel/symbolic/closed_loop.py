@@ -11,7 +11,14 @@ from dataclasses import dataclass
 import sympy as sp
 
 from . import symbols as S
-from .controllers import adrc_law, eso_smc_law, eso_update, smc_law, valve_mode
+from .controllers import (
+    adrc_law,
+    eso_smc_law,
+    eso_update,
+    smc_law,
+    smooth_valve_mode,
+    valve_mode,
+)
 from .impedance import desired_force, desired_pressures
 from .plant import chamber_flow, chamber_volumes, wall_force
 from .program import Program
@@ -40,12 +47,15 @@ class SampleProgram:
 
 
 def controller_sample(
-    controller: str, eso_input: str = "commanded", impedance_form: str = "printed"
+    controller: str, eso_input: str = "commanded", impedance_form: str = "printed",
+    valve: str = "relay",
 ) -> SampleProgram:
     """Build the symbolic controller sample for ``controller`` in {adrc, smc, eso-smc}.
 
     ``eso_input`` selects what the ESO is told was applied over the previous sample: the
-    commanded u (thesis) or the valve flow delivered at the measured pressures.
+    commanded u (thesis) or the valve flow delivered at the measured pressures. ``valve``
+    "smooth" replaces the valve decision by its smoothed form (width ``symbols.valve_width``)
+    for the tuning surrogate; the exact model is "relay".
     """
     prog = Program()
     x, v, p1, p2 = S.PLANT_STATE
@@ -77,8 +87,14 @@ def controller_sample(
     else:
         raise ValueError(f"unknown controller {controller!r}")
     u1, u2 = prog.let("u1", u1), prog.let("u2", u2)
-    m1 = prog.let("mode1_k", valve_mode(u1, S.delta))
-    m2 = prog.let("mode2_k", valve_mode(u2, S.delta))
+    if valve == "relay":
+        m1 = prog.let("mode1_k", valve_mode(u1, S.delta))
+        m2 = prog.let("mode2_k", valve_mode(u2, S.delta))
+    elif valve == "smooth":  # the tuning surrogate (pneumodel.tuning.surrogate)
+        m1 = prog.let("mode1_k", smooth_valve_mode(u1, S.delta, S.valve_width))
+        m2 = prog.let("mode2_k", smooth_valve_mode(u2, S.delta, S.valve_width))
+    else:
+        raise ValueError(f"unknown valve {valve!r}")
     if eso_input == "commanded":
         ue1n, ue2n = u1, u2
     elif eso_input == "delivered":

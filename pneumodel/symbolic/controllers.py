@@ -12,7 +12,7 @@ from .symbols import P, kRT, p_avg
 
 __all__ = [
     "eso_gains_continuous", "eso_gains_discrete", "eso_update", "adrc_law", "smc_terms",
-    "smc_law", "sat", "eso_smc_law", "valve_mode",
+    "smc_law", "sat", "eso_smc_law", "valve_mode", "smooth_valve_mode", "smooth_abs",
 ]
 
 
@@ -85,3 +85,17 @@ def eso_smc_law(z1, z2, p_d, p_esmc, eta, b_hat) -> sp.Expr:
 def valve_mode(u, threshold) -> sp.Expr:
     """Valve-pair decision: charge (+1) if u > threshold, exhaust (-1) if u < -threshold, else 0."""
     return sp.Piecewise((1, u > threshold), (-1, u < -threshold), (0, True))
+
+
+def smooth_valve_mode(u, threshold, width) -> sp.Expr:
+    """Smoothed valve decision for gradient-based tuning: a continuous opening in (-1, 1).
+
+    (tanh((u - threshold)/width) + tanh((u + threshold)/width)) / 2 tends to
+    :func:`valve_mode` as ``width`` [kg/s] -> 0 for every u with |u| != threshold.
+    """
+    return (sp.tanh((u - threshold) / width) + sp.tanh((u + threshold) / width)) / 2
+
+
+def smooth_abs(value, width) -> sp.Expr:
+    """sqrt(value^2 + width^2) - width: |value| smoothed over ``width``, exact at width = 0."""
+    return sp.sqrt(value**2 + width**2) - width

@@ -112,6 +112,15 @@ x_d, v_d, a_d, leak1, leak2 = _syms("x_d v_d a_d leak1 leak2", **_real)
 SAMPLE_INPUT: tuple[sp.Symbol, ...] = (x_d, v_d, a_d, leak1, leak2)
 
 
+# --- surrogate widths (tuning only; not part of PARAMETER_VECTOR) -----------------------------
+#: Smoothing widths of the tuning surrogate: valve opening [kg/s], |x - x_d| [m], |delta mode| [-],
+#: |u| [kg/s].
+valve_width, error_width, tv_width, effort_width = _syms(
+    "valve_width error_width tv_width effort_width", **_pos
+)
+SURROGATE_WIDTHS: tuple[sp.Symbol, ...] = (valve_width, error_width, tv_width, effort_width)
+
+
 def declared_symbols() -> set[sp.Symbol]:
     """All symbols a model expression may contain."""
     return (

@@ -1,0 +1,239 @@
+"""Smoothed surrogate of the closed loop for gradient-based gain tuning.
+
+Through valves that follow the sign of u the sampled closed loop is piecewise constant in the
+gains: its gradient is exactly zero. The surrogate is generated from the same symbolic source
+(:func:`pneumodel.symbolic.closed_loop.controller_sample` with ``valve="smooth"``, the same
+plant, RK4 substeps and end stops) with three smoothed cost integrands
+(:func:`pneumodel.symbolic.controllers.smooth_abs`):
+
+* tracking: sum over samples of smooth_abs(x - x_d, error_width) T_s  ->  IAE [m s];
+* switching: total variation of the valve openings, sum of smooth_abs(m_k - m_{k-1}, tv_width)
+  over both chambers, divided by 2 x duration -> switches per second (for relay openings in
+  {-1, 0, 1} every valve opening and closing adds 1, so TV = 2 x on-switches);
+* effort: sum of (smooth_abs(u1) + smooth_abs(u2)) T_s -> control effort [kg].
+
+As all widths go to 0 the surrogate's trajectory and metrics tend to the exact model's.
+Gradients with respect to the decision variables z = log(gains) are exact forward
+sensitivities: the state carries S = dX/dz, propagated by S' = F_X S + F_z through the same
+compiled chunked loop (``mapaccum`` -> C), so no trajectory is stored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import sympy as sp
+
+from ..codegen.compile import NativeCaller, build
+from ..codegen.functions import (
+    N_PARAM,
+    CasadiSymbols,
+    ModelOptions,
+    model_fingerprint,
+    rk4_substep,
+)
+from ..codegen.sympy_to_casadi import program_to_casadi, to_casadi
+from ..parameters import GAIN_SPECS, InputError, Preset, load_preset
+from ..simulation.inputs import initial_state, parameter_vector, sample_inputs
+from ..simulation.scenarios import Scenario, get_scenario
+from ..symbolic import symbols as S
+from ..symbolic.closed_loop import controller_sample
+from ..symbolic.controllers import eso_gains_discrete, smooth_abs
+
+#: Surrogate state: plant and controller state (10), previous valve openings (2), and the
+#: accumulated tracking, total-variation and effort integrals (3).
+N_STATE = 15
+_IDX = {s.name: i for i, s in enumerate(S.PARAMETER_VECTOR)}
+#: Parameter-vector entries set by each decision variable (b_hat drives both chambers).
+VARIABLE_ENTRIES = {"omega_c": ("omega_c",), "omega_o": ("omega_o",),
+                    "b_hat": ("b_hat1", "b_hat2"), "eta": ("eta",), "phi": ("phi",),
+                    "p_esmc": ("p_esmc",), "valve_threshold": ("valve_threshold",)}
+
+
+@dataclass(frozen=True)
+class SurrogateSpec:
+    """Structure of a surrogate: controller, decision variables (log scale), model options."""
+
+    controller: str
+    variables: tuple[str, ...]
+    eso_input: str = "commanded"
+    impedance_form: str = "printed"
+    substeps: int = 2
+
+    def __post_init__(self) -> None:
+        allowed = GAIN_SPECS[self.controller]
+        for v in self.variables:
+            if v not in allowed:
+                raise InputError(f"variables.{v}: not a gain of {self.controller}; allowed: "
+                                 f"{', '.join(allowed)}")
+
+    def tag(self) -> str:
+        opts = ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps)
+        return f"surrogate-{opts.tag()}-{'-'.join(self.variables)}"
+
+
+def _parameters_of(p_fixed: ca.SX, z: ca.SX, spec: SurrogateSpec) -> ca.SX:
+    """The parameter vector with the decision variables exp(z) in place (ESO gains follow)."""
+    entries = [p_fixed[j] for j in range(N_PARAM)]
+    for i, name in enumerate(spec.variables):
+        for entry in VARIABLE_ENTRIES[name]:
+            entries[_IDX[entry]] = ca.exp(z[i])
+    if "omega_o" in spec.variables:
+        w, ts = sp.symbols("w t", positive=True)
+        l1, l2 = to_casadi(eso_gains_discrete(w, ts),
+                           {w: entries[_IDX["omega_o"]], ts: entries[_IDX["sample_time"]]})
+        entries[_IDX["eso_l1"]], entries[_IDX["eso_l2"]] = l1, l2
+    return ca.vertcat(*entries)
+
+
+def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.SX) -> ca.SX:
+    """One surrogate sample as SX: controller (smooth valves), costs, RK4 substeps."""
+    z = CasadiSymbols()
+    mapping = dict(z.mapping)
+    for k, sym in enumerate(S.SURROGATE_WIDTHS):
+        mapping[sym] = q[k]
+    # The controller sample and the costs are written in sympy (the one symbolic source).
+    m_prev = sp.symbols("m1_prev m2_prev", real=True)
+    e = controller_sample(spec.controller, spec.eso_input, spec.impedance_form, valve="smooth")
+    prog = e.program
+    tracking = prog.let("cost_tracking", smooth_abs(S.x - S.x_d, S.error_width) * S.T_s)
+    variation = prog.let("cost_variation", smooth_abs(e.mode1 - m_prev[0], S.tv_width)
+                         + smooth_abs(e.mode2 - m_prev[1], S.tv_width))
+    effort = prog.let("cost_effort", (smooth_abs(e.u1, S.effort_width)
+                                      + smooth_abs(e.u2, S.effort_width)) * S.T_s)
+    mapping.update({sym: Xs[10 + k] for k, sym in enumerate(m_prev)})
+    s, c = Xs[0:4], Xs[4:10]
+    mapping.update({sym: s[i] for i, sym in enumerate(S.PLANT_STATE)})
+    mapping.update({sym: c[i] for i, sym in enumerate(S.CONTROLLER_STATE)})
+    mapping.update({sym: w[i] for i, sym in enumerate(S.SAMPLE_INPUT)})
+    mapping.update({sym: p[i] for i, sym in enumerate(S.PARAMETER_VECTOR)})
+    out = program_to_casadi(prog, [*e.controller_state, e.mode1, e.mode2, tracking, variation,
+                                   effort], mapping)
+    c_next, modes = ca.vertcat(*out[:6]), ca.vertcat(*out[6:8])
+    h = p[_IDX["sample_time"]] / spec.substeps
+    s_next = s
+    for _ in range(spec.substeps):
+        s_next = rk4_substep(s_next, modes, w[3:5], p, h)
+    costs = Xs[12:15] + ca.vertcat(*out[8:11])
+    return ca.vertcat(s_next, c_next, modes, costs)
+
+
+@cache
+def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
+    """``n`` surrogate samples with forward sensitivities to the decision variables.
+
+    ``chunk(Y0[N_STATE (1 + nz)], W[5 x n], p_fixed[NP], z[nz], q[4]) -> Y_end``, with
+    Y = (Xs, vec(dXs/dz)).
+    """
+    nz = len(spec.variables)
+    Xs = ca.SX.sym("Xs", N_STATE)
+    Sm = ca.SX.sym("S", N_STATE, nz)
+    w, p_fixed = ca.SX.sym("w", 5), ca.SX.sym("p", N_PARAM)
+    zs, q = ca.SX.sym("z", nz), ca.SX.sym("q", 4)
+    nxt = _step_expressions(spec, Xs, w, _parameters_of(p_fixed, zs, spec), q)
+    seeds = ca.vertcat(Sm, ca.SX.eye(nz))
+    s_next = ca.jtimes(nxt, ca.vertcat(Xs, zs), seeds)  # forward mode: nz directions
+    Y = ca.vertcat(Xs, ca.vec(Sm))
+    step = ca.Function("surrogate_step", [Y, w, p_fixed, zs, q],
+                       [ca.cse(ca.vertcat(nxt, ca.vec(s_next)))])
+    acc = step.mapaccum("surrogate_acc", n, [0], [0])
+    Y0, Wm = ca.MX.sym("Y0", Y.shape[0]), ca.MX.sym("W", 5, n)
+    pm, zm, qm = ca.MX.sym("p", N_PARAM), ca.MX.sym("z", nz), ca.MX.sym("q", 4)
+    Ys = acc(Y0, Wm, ca.repmat(pm, 1, n), ca.repmat(zm, 1, n), ca.repmat(qm, 1, n))
+    name = f"pneumodel_{spec.tag().replace('-', '_')}_{n}"
+    return ca.Function(name, [Y0, Wm, pm, zm, qm], [Ys[:, -1]], ["Y0", "W", "p", "z", "q"],
+                       ["Y_end"])
+
+
+@dataclass(frozen=True)
+class SurrogateMetrics:
+    """Surrogate metrics of one scenario and their gradients with respect to z = log(gains)."""
+
+    iae_position_m_s: float
+    switches_per_second: float
+    control_effort: float
+    gradient: dict[str, np.ndarray]  # metric name -> d metric / dz
+
+
+class Surrogate:
+    """Evaluate the surrogate metrics and their exact gradients for one controller.
+
+    Parameters
+    ----------
+    spec : structure (controller, decision variables, model options).
+    scenarios : scenario names; ``horizon`` [s] truncates them.
+    preset : base configuration (default: thesis); ``fixed`` gains override its gains.
+    chunk : samples per compiled call.
+    """
+
+    def __init__(self, spec: SurrogateSpec, scenarios: tuple[str, ...],
+                 horizon: float | None = None, preset: Preset | None = None,
+                 fixed: dict | None = None, sample_time: float | None = None,
+                 chunk: int = 2000) -> None:
+        self.spec = spec
+        base = preset or load_preset()
+        settings = {"substeps": spec.substeps, "eso_input": spec.eso_input,
+                    "impedance_form": spec.impedance_form}
+        if sample_time is not None:
+            settings["sample_time"] = sample_time
+        self.scenarios: list[Scenario] = []
+        self._inputs = []
+        for name in scenarios:
+            sc = get_scenario(name)
+            if horizon is not None:
+                sc = replace(sc, duration=min(horizon, sc.duration))
+            cfg = base.with_overrides(spec.controller, dict(sc.parameter_overrides), fixed,
+                                      settings)
+            p = parameter_vector(cfg.parameters, cfg.gains[spec.controller], cfg.simulation, sc)
+            self.scenarios.append(sc)
+            self._inputs.append((cfg, p, initial_state(cfg.parameters, sc)))
+        self.chunk = chunk
+        fn = sensitivity_chunk(spec, chunk)
+        built = build(fn, model_fingerprint(ModelOptions(spec.controller, spec.eso_input,
+                                                         spec.impedance_form, spec.substeps))
+                      + spec.tag())
+        self._fn = NativeCaller(built.function, built.path) if built.path else \
+            (lambda *a: [np.asarray(o) for o in built.function(*a)])
+        self.backend = built.origin
+
+    def evaluate(self, z: np.ndarray, widths: tuple[float, float, float, float]
+                 ) -> list[SurrogateMetrics]:
+        """Surrogate metrics and gradients per scenario at decision vector ``z`` (log gains).
+
+        ``widths`` = (valve [kg/s], error [m], total variation [-], effort [kg/s]).
+        """
+        nz = len(self.spec.variables)
+        z = np.asarray(z, dtype=float)
+        q = np.asarray(widths, dtype=float)
+        out = []
+        for sc, (cfg, p, x0) in zip(self.scenarios, self._inputs):
+            ts = cfg.simulation.sample_time
+            n = int(round(sc.duration / ts))
+            Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(N_STATE * nz)])
+            for k0 in range(0, n, self.chunk):
+                t = (k0 + np.arange(self.chunk)) * ts
+                W = sample_inputs(sc, t)
+                if n - k0 < self.chunk:  # hold the tail: padded samples add nothing
+                    Y = self._tail(Y, W, p, z, q, n - k0)
+                    break
+                (Y,) = [np.asarray(v).ravel().copy() for v in self._fn(Y, W, p, z, q)]
+                if not np.all(np.isfinite(Y)):
+                    t_end = (k0 + self.chunk) * ts
+                    raise FloatingPointError(f"surrogate diverged before t = {t_end:g} s")
+            duration = n * ts
+            Sz = Y[N_STATE:].reshape(nz, N_STATE).T  # column-major vec -> N_STATE x nz
+            grad = {"iae_position_m_s": Sz[12], "switches_per_second": Sz[13] / (2 * duration),
+                    "control_effort": Sz[14]}
+            out.append(SurrogateMetrics(Y[12], Y[13] / (2 * duration), Y[14],
+                                        {k: v.copy() for k, v in grad.items()}))
+        return out
+
+    def _tail(self, Y, W, p, z, q, n_left):
+        """Run the last, partial chunk sample by sample through the VM step (rarely large)."""
+        fn = sensitivity_chunk(self.spec, 1)
+        for k in range(n_left):
+            Y = np.asarray(fn(Y, W[:, k], p, z, q)).ravel()
+        return Y

@@ -1,0 +1,61 @@
+"""The smoothed tuning surrogate: it tends to the exact model as the widths shrink, and its
+forward-sensitivity gradients equal finite differences of the surrogate."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pneumodel.simulation.runner import simulate
+from pneumodel.simulation.scenarios import SCENARIOS
+from pneumodel.tuning.surrogate import Surrogate, SurrogateSpec
+
+pytestmark = pytest.mark.codegen
+HORIZON = 0.02  # s: the first transient of the free run (20 000 samples)
+
+
+def _exact(controller, gains):
+    sc = dataclasses.replace(SCENARIOS["free"], duration=HORIZON)
+    return simulate(controller, sc, gains=gains).metrics
+
+
+def test_surrogate_tends_to_the_exact_model_as_widths_shrink():
+    gains = {"omega_c": 5e4, "valve_threshold": 0.5}
+    sur = Surrogate(SurrogateSpec("adrc", tuple(gains)), ("free",), horizon=HORIZON)
+    z = np.log(list(gains.values()))
+    exact = _exact("adrc", gains)
+    gaps = []
+    for width in (1e-2, 1e-3, 1e-4, 1e-6):
+        m = sur.evaluate(z, (width, 1e-9, width, width))[0]
+        gaps.append(abs(m.switches_per_second - exact["switches_per_second"])
+                    / exact["switches_per_second"])
+    assert gaps == sorted(gaps, reverse=True) and gaps[0] > 0.5  # wide: far off (no chattering)
+    assert gaps[-1] < 1e-5
+    m = sur.evaluate(z, (1e-8, 1e-12, 1e-8, 1e-8))[0]
+    assert m.iae_position_m_s == pytest.approx(exact["iae_position_m_s"], rel=1e-7)
+    assert m.control_effort == pytest.approx(exact["control_effort"], rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("controller", "gains", "widths"),
+    [
+        ("adrc", {"omega_c": 5e4, "valve_threshold": 0.5}, (1.0, 1e-7, 0.1, 0.01)),
+        ("eso-smc", {"omega_o": 1.5e3, "p_esmc": 1e5}, (0.05, 1e-7, 0.1, 1e-3)),
+        ("smc", {"eta": 1e12, "phi": 7e6}, (0.3, 1e-7, 0.1, 0.01)),
+    ],
+)
+def test_gradients_match_finite_differences(controller, gains, widths):
+    sur = Surrogate(SurrogateSpec(controller, tuple(gains)), ("free",), horizon=HORIZON)
+    z = np.log(list(gains.values()))
+    m = sur.evaluate(z, widths)[0]
+    step = 1e-5
+    for i in range(len(z)):
+        dz = np.zeros_like(z)
+        dz[i] = step
+        up, down = sur.evaluate(z + dz, widths)[0], sur.evaluate(z - dz, widths)[0]
+        for key in ("iae_position_m_s", "switches_per_second", "control_effort"):
+            fd = (getattr(up, key) - getattr(down, key)) / (2 * step)
+            scale = max(abs(fd), 1e-3 * abs(getattr(m, key)))
+            assert abs(m.gradient[key][i] - fd) <= 1e-4 * scale, (key, i)
