@@ -1,0 +1,216 @@
+"""Gradient-based tuning on the smoothed surrogate with casadi ``nlpsol``, judged on exact J.
+
+The surrogate cost is J with the surrogate's metrics in place of the exact ones, normalised by
+the same thesis-gain values (:class:`~pneumodel.tuning.objective.ExactObjective`):
+
+    J_sur(z) = sum_s w_s [W_t IAE~_s/IAE_s(thesis) + W_sw SPS~_s/SPS_s(thesis)
+                          + W_e EFF~_s/EFF_s(thesis)] / sum_s w_s
+
+It is minimised over z = log(gains) within the job's bounds by IPOPT with a limited-memory
+Hessian; its gradient is exact (forward sensitivities through the compiled rollout, see
+:mod:`.surrogate`). Continuation: the valve-smoothing width shrinks stage by stage, each
+stage starting from the previous solution; after each stage the exact J is computed at the
+stage's solution, and the answer is the best by exact J (the start point included).
+
+Measured (ADRC, 20 ms): the surrogate's gradients equal finite differences for valve widths
+down to ~0.3 x the typical |u|; narrower, the smoothed loop starts to chatter and its
+tangent dynamics blow up, so the default continuation stops there.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .surrogate import Surrogate, SurrogateSpec
+
+#: Default valve-smoothing widths, relative to the thesis gains' mean |u| per chamber.
+DEFAULT_RELATIVE_WIDTHS: tuple[float, ...] = (3.0, 1.0, 0.3)
+
+
+@dataclass
+class Stage:
+    """One continuation stage: its width, the surrogate and exact cost at its solution."""
+
+    valve_width: float
+    surrogate_cost: float
+    exact_cost: float
+    gains: dict
+    status: str
+    iterations: int
+    wall_time_s: float
+
+
+@dataclass
+class GradientResult:
+    """Outcome of the gradient-based tuning: best gains by exact J and the stage trace."""
+
+    gains: dict
+    exact_cost: float
+    stages: list[Stage] = field(default_factory=list)
+    wall_time_s: float = 0.0
+
+
+class _Cost(ca.Callback):
+    """casadi callback: z -> J_sur(z), with an exact gradient (a second callback)."""
+
+    def __init__(self, name: str, fn, nz: int) -> None:
+        ca.Callback.__init__(self)
+        self._fn, self._nz = fn, nz
+        self._jac = None
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._nz, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        return [self._fn(np.asarray(arg[0]).ravel())[0]]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Gradient(name, self._fn, self._nz, opts)
+        return self._jac
+
+
+class _Gradient(ca.Callback):
+    def __init__(self, name: str, fn, nz: int, opts) -> None:
+        ca.Callback.__init__(self)
+        self._fn, self._nz = fn, nz
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2  # z and the nominal output
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._nz, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(1, self._nz)
+
+    def eval(self, arg):
+        return [ca.DM(self._fn(np.asarray(arg[0]).ravel())[1]).T]
+
+
+class SurrogateObjective:
+    """J_sur and its gradient, with the exact objective's normalisers and weights."""
+
+    def __init__(self, exact, chunk: int = 2000) -> None:
+        job = exact.job
+        self.exact = exact
+        names = tuple(v.name for v in job.variables)
+        self.weights = dict(job.scenarios)
+        fixed = {k: v for k, v in exact.base_gains.items() if k not in names}
+        self.surrogate = Surrogate(
+            SurrogateSpec(job.controller, names), tuple(self.weights), job.horizon,
+            fixed=fixed, sample_time=job.sample_time, chunk=chunk,
+        )
+        effort = [exact.normalisers[s]["control_effort"] for s in self.weights]
+        duration = job.horizon
+        # typical |u| per chamber at the thesis gains [kg/s]: sets the smoothing widths
+        self.u_scale = float(np.mean(effort) / (2 * duration))
+        self._cache: dict[tuple, tuple[float, np.ndarray]] = {}
+        self._z_thesis = exact.log_from_gains({**exact.thesis_gains, "valve_threshold": max(
+            float(exact.thesis_gains.get("valve_threshold", 0.0)), 1e-12)})
+        self.set_widths(self.u_scale)
+
+    def set_widths(self, valve_width: float) -> None:
+        """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
+        gains, so that J_sur(thesis) = sum of the weights at every width (and, as the widths
+        shrink, the normalisers tend to the exact ones)."""
+        self.widths = (valve_width, 1e-7, 0.1, 0.01 * self.u_scale)
+        metrics = self.surrogate.evaluate(self._z_thesis, self.widths)
+        self.normalisers = {s: {k: getattr(m, k) for k in ("iae_position_m_s",
+                                                           "switches_per_second",
+                                                           "control_effort")}
+                            for s, m in zip(self.weights, metrics)}
+
+    def value_and_gradient(self, z: np.ndarray) -> tuple[float, np.ndarray]:
+        """J_sur(z) and dJ_sur/dz at the current widths (NaN if the surrogate diverges)."""
+        key = (tuple(np.round(z, 15)), self.widths)
+        if key in self._cache:
+            return self._cache[key]
+        job, norm = self.exact.job, self.normalisers
+        w = job.weights
+        try:
+            metrics = self.surrogate.evaluate(z, self.widths)
+        except FloatingPointError:
+            out = (float("nan"), np.full(len(z), np.nan))
+            self._cache[key] = out
+            return out
+        total = sum(self.weights.values())
+        cost, grad = 0.0, np.zeros(len(z))
+        for sc, m in zip(self.weights, metrics):
+            ws = self.weights[sc] / total
+            for weight, key_m in ((w.tracking, "iae_position_m_s"),
+                                  (w.switching, "switches_per_second"),
+                                  (w.effort, "control_effort")):
+                if weight:
+                    cost += ws * weight * getattr(m, key_m) / norm[sc][key_m]
+                    grad += ws * weight * m.gradient[key_m] / norm[sc][key_m]
+        self._cache[key] = (cost, grad)
+        return cost, grad
+
+
+def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int = 30,
+                  progress=None) -> GradientResult:
+    """Continuation of IPOPT (L-BFGS) solves on the surrogate; best stage by exact J.
+
+    Parameters
+    ----------
+    exact : :class:`~pneumodel.tuning.objective.ExactObjective` of the job.
+    relative_widths : valve-smoothing widths per stage, relative to the thesis mean |u|.
+    max_iter : IPOPT iterations per stage.
+    progress : called as ``progress(stage, width, surrogate_cost, exact_cost)``.
+    """
+    start = time.perf_counter()
+    job = exact.job
+    sur = SurrogateObjective(exact)
+    z = np.array(exact.z_start, dtype=float)
+    lo = np.log([v.lo for v in job.variables])
+    hi = np.log([v.hi for v in job.variables])
+    best_eval = exact.evaluate(exact.gains_from_log(z))
+    result = GradientResult(gains=best_eval.gains, exact_cost=best_eval.cost)
+    for k, rel in enumerate(relative_widths):
+        t0 = time.perf_counter()
+        sur.set_widths(rel * sur.u_scale)
+        cb = _Cost(f"surrogate_cost_{k}", sur.value_and_gradient, len(z))
+        x = ca.MX.sym("z", len(z))
+        solver = ca.nlpsol(f"tune_{k}", "ipopt", {"x": x, "f": cb(x)}, {
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter,
+            "ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-8,
+            "ipopt.sb": "yes",
+        })
+        sol = solver(x0=z, lbx=lo, ubx=hi)
+        stats = solver.stats()
+        z_new = np.asarray(sol["x"]).ravel()
+        if np.all(np.isfinite(z_new)):
+            z = z_new
+        ev = exact.evaluate(exact.gains_from_log(z))
+        stage = Stage(valve_width=sur.widths[0], surrogate_cost=float(sol["f"]),
+                      exact_cost=ev.cost, gains=ev.gains, status=stats["return_status"],
+                      iterations=int(stats["iter_count"]),
+                      wall_time_s=time.perf_counter() - t0)
+        result.stages.append(stage)
+        if ev.cost < result.exact_cost:
+            result.gains, result.exact_cost = ev.gains, ev.cost
+        if progress is not None:
+            progress(k, stage.valve_width, stage.surrogate_cost, stage.exact_cost)
+    result.wall_time_s = time.perf_counter() - start
+    return result

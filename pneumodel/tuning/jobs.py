@@ -1,0 +1,356 @@
+"""Gain-tuning job files (TOML), validated into a frozen :class:`TuningJob`.
+
+A job names the controller, the scenarios (with weights), the decision variables (with
+bounds, optimised in log scale), fixed values for the other gains, the cost weights, T_s, the
+horizon, free-form options of the gradient stage, the derivative-free baseline and a seed::
+
+    name = "adrc-thesis"            # optional, default: the file stem
+    controller = "adrc"             # adrc | smc | eso-smc
+    seed = 1                        # integer >= 0
+    sample_time = 1e-6              # s, optional (default: the thesis preset's T_s)
+    horizon = 0.6                   # s, optional, (0, 0.6]; scenarios are truncated to it
+    [scenarios]                     # scenario name = weight (> 0)
+    free = 1.0
+    [variables]                     # gain name = [lo, hi], 0 < lo < hi
+    omega_c = [1e3, 2e5]
+    valve_threshold = [1e-3, 10.0]
+    [start]                         # optional start values of decision variables
+    [fixed]                         # optional values of non-decision gains
+    [weights]
+    tracking = 1.0                  # >= 0
+    switching = 1.0                 # >= 0
+    effort = 0.0                    # >= 0, optional
+    [solver]                        # optional, free-form (validated by the gradient stage)
+    [baseline]                      # optional
+    method = "nelder-mead"
+    max_evaluations = 60            # integer >= 1
+
+As everywhere in pneumodel (:mod:`pneumodel.parameters`), a bad job raises
+:class:`~pneumodel.parameters.InputError` with a one-line message naming the field
+(``job.section.key``) and its allowed range.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..parameters import (
+    CONTROLLERS,
+    GAIN_SPECS,
+    Bound,
+    InputError,
+    _check,
+    check_controller,
+    load_preset,
+)
+from ..simulation.scenarios import SCENARIOS
+
+#: Longest horizon [s]: the scenarios' duration (every scenario of SPEC section 5 is 0.6 s).
+MAX_HORIZON: float = min(s.duration for s in SCENARIOS.values())
+BASELINE_METHODS: tuple[str, ...] = ("nelder-mead",)
+
+_TOP_KEYS = ("name", "controller", "seed", "sample_time", "horizon", "scenarios", "variables",
+             "start", "fixed", "weights", "solver", "baseline")
+_WEIGHT_KEYS = ("tracking", "switching", "effort")
+_BASELINE_KEYS = ("method", "max_evaluations")
+_NONNEGATIVE = Bound(0.0, None)
+_POSITIVE = Bound(0.0, None, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A decision variable: a gain optimised in log scale on [lo, hi] (units of the gain)."""
+
+    name: str
+    lo: float
+    hi: float
+    unit: str
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """Weights of the normalised tracking, switching and effort terms of J (dimensionless)."""
+
+    tracking: float
+    switching: float
+    effort: float = 0.0
+
+
+@dataclass(frozen=True)
+class BaselineOptions:
+    """The derivative-free baseline: method and budget of exact evaluations."""
+
+    method: str = "nelder-mead"
+    max_evaluations: int = 60
+
+
+@dataclass(frozen=True)
+class TuningJob:
+    """A validated tuning job. Defaults are resolved: ``start`` holds every decision variable.
+
+    Attributes
+    ----------
+    name : job name. controller : "adrc", "smc" or "eso-smc". seed : integer >= 0.
+    sample_time : controller period T_s [s]. horizon : simulated time per scenario [s].
+    scenarios : (scenario name, weight > 0) in file order.
+    variables : decision variables in file order (this is the order of the decision vector).
+    start : (name, value) for each variable, in ``variables`` order, inside the bounds.
+    fixed : (name, value) of gains given in [fixed]; the other non-decision gains keep their
+        thesis values. weights : cost weights. solver : free-form gradient-stage options.
+    baseline : the derivative-free baseline. source : the file the job came from.
+    """
+
+    name: str
+    controller: str
+    seed: int
+    sample_time: float
+    horizon: float
+    scenarios: tuple[tuple[str, float], ...]
+    variables: tuple[Variable, ...]
+    start: tuple[tuple[str, float], ...]
+    fixed: tuple[tuple[str, float | str], ...]
+    weights: CostWeights
+    solver: dict[str, Any] = field(default_factory=dict)
+    baseline: BaselineOptions = field(default_factory=BaselineOptions)
+    source: str = "<mapping>"
+
+    @property
+    def variable_names(self) -> tuple[str, ...]:
+        """Names of the decision variables, in decision-vector order."""
+        return tuple(v.name for v in self.variables)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The job as a TOML-shaped, JSON-ready dict; :func:`job_from_mapping` reads it back."""
+        return {
+            "name": self.name,
+            "controller": self.controller,
+            "seed": self.seed,
+            "sample_time": self.sample_time,
+            "horizon": self.horizon,
+            "scenarios": dict(self.scenarios),
+            "variables": {v.name: [v.lo, v.hi] for v in self.variables},
+            "start": dict(self.start),
+            "fixed": dict(self.fixed),
+            "weights": {k: getattr(self.weights, k) for k in _WEIGHT_KEYS},
+            "solver": dict(self.solver),
+            "baseline": {k: getattr(self.baseline, k) for k in _BASELINE_KEYS},
+        }
+
+
+def _table(where: str, value: Any) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise InputError(f"{where}: expected a table (got {value!r})")
+    return value
+
+
+def _no_unknown(where: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
+    unknown = [k for k in table if k not in allowed]
+    if unknown:
+        noun = "key" if len(unknown) == 1 else "keys"
+        raise InputError(
+            f"{where}: unknown {noun} {', '.join(unknown)}; allowed: {', '.join(allowed)}"
+        )
+
+
+def _number(where: str, value: Any) -> float:
+    # Stricter than the preset's parser: TOML has typed numbers, so a string or a boolean
+    # here is a mistake in the file, not a number to convert.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: {value!r} is not a number")
+    return float(value)
+
+
+def _integer(where: str, value: Any, bound: Bound) -> int:
+    _number(where, value)
+    # Integers stay exact (a 63-bit seed does not survive a float); 60.0 counts as 60.
+    if isinstance(value, float) and (not math.isfinite(value) or value != int(value)):
+        raise InputError(f"{where} = {value}: must be an integer in {bound.describe()}")
+    v = int(value)
+    if (bound.lo is not None and v < bound.lo) or (bound.hi is not None and v > bound.hi):
+        raise InputError(f"{where} = {value}: must be an integer in {bound.describe()}")
+    return v
+
+
+def _weight(where: str, value: Any, bound: Bound) -> float:
+    v = _number(where, value)
+    _check(where, v, bound, "-")
+    return v
+
+
+def _variables(controller: str, raw: Mapping[str, Any]) -> tuple[Variable, ...]:
+    spec = GAIN_SPECS[controller]
+    if not raw:
+        raise InputError(f"job.variables: at least one decision variable; allowed: "
+                         f"{', '.join(spec)}")
+    out = []
+    for name, bounds in raw.items():
+        where = f"job.variables.{name}"
+        if name not in spec:
+            raise InputError(f"{where}: not a gain of {controller}; allowed: {', '.join(spec)}")
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise InputError(f"{where}: expected bounds [lo, hi] (got {bounds!r})")
+        lo, hi = (_number(where, b) for b in bounds)
+        # Log scale needs 0 < lo; lo < hi leaves something to optimise.
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+            raise InputError(
+                f"{where}: bounds must satisfy 0 < lo < hi (got [{lo:g}, {hi:g}])"
+            )
+        out.append(Variable(name, lo, hi, spec[name][0]))
+    return tuple(out)
+
+
+def _thesis_start(controller: str, variable: Variable) -> float:
+    """The thesis value of a gain, clipped into the variable's bounds.
+
+    A thesis value outside the log domain (valve_threshold = 0) gives the geometric mean of
+    the bounds; ADRC's b_hat = "b_min" (per chamber) gives the smaller chamber's b_min, the
+    single number closest to the thesis's choice (ESO-SMC's thesis b_hat is 2.5e9 ~ b_min1).
+    """
+    preset = load_preset()
+    value = preset.gains[controller][variable.name]
+    if value == "b_min":
+        from ..simulation.inputs import derived_constants
+
+        d = derived_constants(preset.parameters)
+        value = min(d["b_min1"], d["b_min2"])
+    value = float(value)
+    if value <= 0.0:
+        return math.sqrt(variable.lo * variable.hi)
+    return min(max(value, variable.lo), variable.hi)
+
+
+def _start(
+    controller: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
+) -> tuple[tuple[str, float], ...]:
+    by_name = {v.name: v for v in variables}
+    for name in raw:
+        if name not in by_name:
+            raise InputError(
+                f"job.start.{name}: not a decision variable; allowed: {', '.join(by_name)}"
+            )
+    out = []
+    for v in variables:
+        if v.name in raw:
+            where = f"job.start.{v.name}"
+            value = _number(where, raw[v.name])
+            _check(where, value, Bound(v.lo, v.hi), v.unit)
+        else:
+            value = _thesis_start(controller, v)
+        out.append((v.name, value))
+    return tuple(out)
+
+
+def _fixed(
+    controller: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
+) -> tuple[tuple[str, float | str], ...]:
+    spec = GAIN_SPECS[controller]
+    decided = {v.name for v in variables}
+    out: list[tuple[str, float | str]] = []
+    for name, value in raw.items():
+        where = f"job.fixed.{name}"
+        if name not in spec:
+            raise InputError(f"{where}: not a gain of {controller}; allowed: {', '.join(spec)}")
+        if name in decided:
+            raise InputError(f"{where}: also a decision variable in [variables]; a gain is "
+                             f"either fixed or optimised")
+        if name == "b_hat" and value == "b_min":
+            out.append((name, "b_min"))
+            continue
+        unit, bound = spec[name]
+        v = _number(where, value)
+        _check(where, v, bound, unit)
+        out.append((name, v))
+    return tuple(out)
+
+
+def job_from_mapping(
+    doc: Mapping[str, Any], source: str = "<mapping>", default_name: str = "job"
+) -> TuningJob:
+    """Validate a parsed job (a TOML document or :meth:`TuningJob.as_dict`)."""
+    _no_unknown("job", doc, _TOP_KEYS)
+    for key in ("controller", "seed", "scenarios", "variables", "weights"):
+        if key not in doc:
+            raise InputError(f"job: missing {key}")
+
+    name = doc.get("name", default_name)
+    if not isinstance(name, str) or not name.strip():
+        raise InputError(f"job.name: expected a non-empty string (got {name!r})")
+    controller = doc["controller"]
+    if not isinstance(controller, str):
+        raise InputError(f"job.controller: expected one of {', '.join(CONTROLLERS)}")
+    try:
+        check_controller(controller)
+    except InputError as exc:
+        raise InputError(f"job.{exc}") from None
+    seed = _integer("job.seed", doc["seed"], Bound(0, None))
+
+    preset = load_preset()
+    ts_bound = Bound(0.0, 1e-2, lo_open=True)  # as SimulationSettings.sample_time
+    sample_time = _number("job.sample_time", doc.get("sample_time", preset.simulation.sample_time))
+    _check("job.sample_time", sample_time, ts_bound, "s")
+    horizon = _number("job.horizon", doc.get("horizon", MAX_HORIZON))
+    _check("job.horizon", horizon, Bound(0.0, MAX_HORIZON, lo_open=True), "s")
+    if horizon < sample_time:
+        raise InputError(f"job.horizon = {horizon:g}: allowed range "
+                         f"[sample_time = {sample_time:g}, {MAX_HORIZON:g}] s")
+
+    raw_scenarios = _table("job.scenarios", doc["scenarios"])
+    if not raw_scenarios:
+        raise InputError(f"job.scenarios: at least one scenario; allowed: {', '.join(SCENARIOS)}")
+    scenarios = []
+    for s, w in raw_scenarios.items():
+        if s not in SCENARIOS:
+            raise InputError(f"job.scenarios.{s}: unknown scenario; allowed: "
+                             f"{', '.join(SCENARIOS)}")
+        scenarios.append((s, _weight(f"job.scenarios.{s}", w, _POSITIVE)))
+
+    variables = _variables(controller, _table("job.variables", doc["variables"]))
+    start = _start(controller, variables, _table("job.start", doc.get("start", {})))
+    fixed = _fixed(controller, variables, _table("job.fixed", doc.get("fixed", {})))
+
+    raw_weights = _table("job.weights", doc["weights"])
+    _no_unknown("job.weights", raw_weights, _WEIGHT_KEYS)
+    for key in ("tracking", "switching"):
+        if key not in raw_weights:
+            raise InputError(f"job.weights: missing {key}")
+    weights = CostWeights(**{k: _weight(f"job.weights.{k}", raw_weights[k], _NONNEGATIVE)
+                             for k in _WEIGHT_KEYS if k in raw_weights})
+    if weights.tracking + weights.switching + weights.effort <= 0.0:
+        raise InputError("job.weights: tracking + switching + effort must be > 0 (all are 0)")
+
+    solver = dict(_table("job.solver", doc.get("solver", {})))
+
+    raw_baseline = _table("job.baseline", doc.get("baseline", {}))
+    _no_unknown("job.baseline", raw_baseline, _BASELINE_KEYS)
+    method = raw_baseline.get("method", BaselineOptions.method)
+    if method not in BASELINE_METHODS:
+        raise InputError(f"job.baseline.method: '{method}' is unknown; allowed: "
+                         f"{', '.join(BASELINE_METHODS)}")
+    budget = _integer("job.baseline.max_evaluations",
+                      raw_baseline.get("max_evaluations", BaselineOptions.max_evaluations),
+                      Bound(1, None))
+
+    return TuningJob(
+        name=name, controller=controller, seed=seed, sample_time=sample_time, horizon=horizon,
+        scenarios=tuple(scenarios), variables=variables, start=start, fixed=fixed,
+        weights=weights, solver=solver, baseline=BaselineOptions(method, budget), source=source,
+    )
+
+
+def load_job(path: str | Path) -> TuningJob:
+    """Read and validate a job file; the job's name defaults to the file stem."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"job {path}: cannot read ({exc.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"job {path}: malformed TOML ({exc})") from None
+    return job_from_mapping(doc, source=str(path), default_name=path.stem)

@@ -1,0 +1,300 @@
+r"""The exact tuning objective J, computed on the hybrid (sampled-data, on/off valve) simulation.
+
+For a gain set g of the job's controller,
+
+.. math::
+
+    J(g) = \frac{\sum_s w_s \left[ W_{track} \frac{IAE_s(g)}{IAE_s(g_{th})}
+           + W_{switch} \frac{SPS_s(g)}{SPS_s(g_{th})}
+           + W_{effort} \frac{EFF_s(g)}{EFF_s(g_{th})} \right]}{\sum_s w_s}
+
+i.e. ``J(g) = sum_s w_s * [W_track * IAE_s(g)/IAE_s(thesis) + W_switch * SPS_s(g)/SPS_s(thesis)
++ W_effort * EFF_s(g)/EFF_s(thesis)] / sum_s w_s`` where, for scenario s (truncated to the
+job's horizon) simulated by :func:`pneumodel.simulation.runner.simulate` at the job's T_s:
+
+- IAE_s = ``metrics["iae_position_m_s"]``, the integral of |x - x_d| [m s];
+- SPS_s = ``metrics["switches_per_second"]``, valve off->on transitions per second [1/s];
+- EFF_s = ``metrics["control_effort"]``, the integral of |u1| + |u2| [kg];
+- w_s the scenario weights and W_track, W_switch, W_effort the job's cost weights.
+
+The normalisers IAE_s(thesis), ... are the metrics at the thesis (Table II) gains of the
+controller, computed once per objective, so J(thesis) = W_track + W_switch + W_effort. A term
+whose weight is 0 is left out (its normaliser may then be 0). A gain set whose simulation
+fails (:class:`~pneumodel.simulation.runner.SimulationFailure`) has J = +inf, with the failure
+message recorded; the optimisers see a bad point, never an exception.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..parameters import GAIN_SPECS, InputError, load_preset
+from ..simulation.scenarios import SCENARIOS, Scenario
+from .jobs import TuningJob
+
+#: The metrics kept per scenario in an :class:`Evaluation` (SPEC section 7 names).
+METRIC_KEYS: tuple[str, ...] = (
+    "iae_position_m_s", "switches_per_second", "valve_excitations", "sse_position_m",
+    "control_effort",
+)
+#: (job weight attribute, metric) of the three terms of J.
+TERMS: tuple[tuple[str, str], ...] = (
+    ("tracking", "iae_position_m_s"),
+    ("switching", "switches_per_second"),
+    ("effort", "control_effort"),
+)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One exact evaluation of J.
+
+    Attributes
+    ----------
+    gains : the full gain dict simulated (decision variables, fixed and thesis values).
+    cost : J (dimensionless); ``inf`` if a scenario failed.
+    metrics : scenario -> {metric: value} for the keys of :data:`METRIC_KEYS`, in job order;
+        after a failure, only the scenarios before the failing one.
+    failure : None, or "scenario: message" of the first failing scenario.
+    """
+
+    gains: dict[str, float | str]
+    cost: float
+    metrics: dict[str, dict[str, Any]]
+    failure: str | None = None
+
+
+def _run_scenario(
+    controller: str, scenario: Scenario, gains: Mapping[str, float | str], sample_time: float
+) -> tuple[dict[str, Any] | None, str | None]:
+    """Simulate one scenario: (metrics, None) or (None, failure message).
+
+    Top level so that a process pool can pickle it; InputError (a bug here, since every gain
+    was validated by the job) propagates.
+    """
+    from ..simulation.runner import SimulationFailure, simulate
+
+    try:
+        r = simulate(controller, scenario, gains=dict(gains),
+                     settings={"sample_time": sample_time})
+    except SimulationFailure as exc:
+        return None, str(exc)
+    return {k: r.metrics[k] for k in METRIC_KEYS}, None
+
+
+def _run_task(task: tuple) -> tuple[dict[str, Any] | None, str | None]:
+    return _run_scenario(*task)
+
+
+class ExactObjective:
+    """J of a tuning job on the exact hybrid simulation, with an exact-repeat cache.
+
+    Parameters
+    ----------
+    job : the validated tuning job.
+    jobs : worker processes for the scenarios of one evaluation (default: the number of
+        cores, at most the number of scenarios; 1 is serial). The results do not depend on
+        it. Measured on 2 cores, ADRC, 3 scenarios, warm cache: 0.73-0.78 s per evaluation
+        serial against 0.50-0.63 s with 2 workers at a 0.6 s horizon, 0.08-0.09 s against
+        0.05-0.06 s at 0.05 s. A single scenario always runs serially, in this process.
+
+    Raises
+    ------
+    InputError if the thesis gains themselves fail at the job's T_s and horizon, or give a
+    zero normaliser for a term with positive weight: J would be undefined.
+    """
+
+    def __init__(self, job: TuningJob, jobs: int | None = None) -> None:
+        n_jobs = min(os.cpu_count() or 1, len(job.scenarios)) if jobs is None else jobs
+        if not isinstance(n_jobs, int) or n_jobs < 1:
+            raise InputError(f"--jobs = {jobs}: allowed range [1, inf) (integer)")
+        self.job = job
+        self.jobs = n_jobs
+        self.variable_names: tuple[str, ...] = job.variable_names
+        self.scenarios: dict[str, Scenario] = {
+            name: dataclasses.replace(SCENARIOS[name],
+                                      duration=min(job.horizon, SCENARIOS[name].duration))
+            for name, _ in job.scenarios
+        }
+        preset = load_preset()
+        order = tuple(GAIN_SPECS[job.controller])
+        self.thesis_gains: dict[str, float | str] = dict(preset.gains[job.controller].values)
+        #: Gains of every non-decision variable: thesis values overridden by [fixed].
+        self.base_gains: dict[str, float | str] = {
+            k: {**self.thesis_gains, **dict(job.fixed)}[k] for k in order
+        }
+        self.log_lower = np.log([v.lo for v in job.variables])
+        self.log_upper = np.log([v.hi for v in job.variables])
+        self._lo = np.array([v.lo for v in job.variables])
+        self._hi = np.array([v.hi for v in job.variables])
+        self._order = order
+        self._cache: dict[tuple, Evaluation] = {}
+        #: Every evaluation that ran simulations, in order (not the thesis normaliser run).
+        self.evaluations: list[Evaluation] = []
+        #: Calls of :meth:`evaluate` answered from the cache.
+        self.cache_hits = 0
+        self._pool: ProcessPoolExecutor | None = None
+        if n_jobs > 1:
+            self._prebuild()
+
+        metrics, failure = self._simulate(self.thesis_gains)
+        if failure is not None:
+            raise InputError(
+                f"job.sample_time = {job.sample_time:g}: the thesis gains of {job.controller} "
+                f"fail there, so J has no normaliser ({failure})"
+            )
+        self.normalisers: dict[str, dict[str, float]] = {
+            s: {metric: float(metrics[s][metric]) for _, metric in TERMS} for s in metrics
+        }
+        for attr, metric in TERMS:
+            for s, n in self.normalisers.items():
+                if getattr(job.weights, attr) > 0 and not n[metric] > 0:
+                    raise InputError(
+                        f"job.weights.{attr}: the thesis gains give {metric} = {n[metric]:g} "
+                        f"in scenario {s}, so the term cannot be normalised; set it to 0"
+                    )
+        #: J at the thesis gains (W_track + W_switch + W_effort up to rounding).
+        self.thesis = Evaluation(dict(self.thesis_gains), self._cost(metrics), metrics)
+        self._cache[self._key(self.thesis_gains)] = self.thesis
+
+    # -- decision vector <-> gains -------------------------------------------------------
+
+    @property
+    def z_start(self) -> np.ndarray:
+        """The job's start point as a decision vector (log of the variables)."""
+        return self.log_from_gains(dict(self.job.start))
+
+    def gains_from_log(self, z: Sequence[float] | np.ndarray) -> dict[str, float | str]:
+        """Full gain dict for the decision vector z = log(variables) in [variables] order.
+
+        z is clipped into the log bounds and exp(z) into [lo, hi] (exp(log(hi)) may round
+        just past hi), so every point an optimiser proposes is a valid, in-bounds gain set.
+        """
+        z = np.asarray(z, dtype=float).reshape(-1)
+        if z.shape != self.log_lower.shape or not np.all(np.isfinite(z)):
+            raise ValueError(f"decision vector must be {self.log_lower.size} finite numbers "
+                             f"({', '.join(self.variable_names)}); got {z!r}")
+        values = np.clip(np.exp(np.clip(z, self.log_lower, self.log_upper)), self._lo, self._hi)
+        gains = dict(self.base_gains)
+        gains.update({name: float(v) for name, v in zip(self.variable_names, values)})
+        return gains
+
+    def log_from_gains(self, gains: Mapping[str, float | str]) -> np.ndarray:
+        """Decision vector log(gains[name]) for the variables, in [variables] order."""
+        out = []
+        for name in self.variable_names:
+            value = gains[name]
+            if isinstance(value, str) or not value > 0:
+                raise ValueError(f"{name} = {value!r} has no logarithm (not a positive number)")
+            out.append(math.log(value))
+        return np.array(out)
+
+    # -- evaluation --------------------------------------------------------------------
+
+    def evaluate_log(self, z: Sequence[float] | np.ndarray) -> Evaluation:
+        """:meth:`evaluate` at the gains of decision vector z."""
+        return self.evaluate(self.gains_from_log(z))
+
+    def evaluate(self, gains: Mapping[str, float | str]) -> Evaluation:
+        """Exact J at ``gains`` (missing gains: fixed, then thesis values); cached.
+
+        A repeat of a gain set already evaluated (including the thesis gains) returns the
+        stored :class:`Evaluation` without simulating.
+        """
+        unknown = [k for k in gains if k not in self._order]
+        if unknown:
+            raise InputError(f"gains: {', '.join(unknown)} not a gain of "
+                             f"{self.job.controller}; allowed: {', '.join(self._order)}")
+        full = {k: gains.get(k, self.base_gains[k]) for k in self._order}
+        full = {k: v if isinstance(v, str) else float(v) for k, v in full.items()}
+        key = self._key(full)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self.cache_hits += 1
+            return hit
+        metrics, failure = self._simulate(full)
+        cost = math.inf if failure is not None else self._cost(metrics)
+        evaluation = Evaluation(full, cost, metrics, failure)
+        self._cache[key] = evaluation
+        self.evaluations.append(evaluation)
+        return evaluation
+
+    def _key(self, gains: Mapping[str, float | str]) -> tuple:
+        return tuple((k, gains[k]) for k in self._order)
+
+    def _cost(self, metrics: Mapping[str, Mapping[str, Any]]) -> float:
+        w = self.job.weights
+        total = 0.0
+        for s, ws in self.job.scenarios:
+            n, m = self.normalisers[s], metrics[s]
+            bracket = 0.0
+            for attr, metric in TERMS:
+                weight = getattr(w, attr)
+                if weight > 0:  # a zero-weight term may have a zero normaliser: skip 0/0
+                    bracket += weight * (m[metric] / n[metric])
+            total += ws * bracket
+        return total / sum(ws for _, ws in self.job.scenarios)
+
+    def _simulate(
+        self, gains: Mapping[str, float | str]
+    ) -> tuple[dict[str, dict[str, Any]], str | None]:
+        """Metrics per scenario in job order, stopping at the first failure (in job order).
+
+        In parallel every scenario runs and the ones after the first failure are dropped, so
+        the result is the same as the serial one.
+        """
+        c, ts = self.job.controller, self.job.sample_time
+        tasks = [(c, sc, dict(gains), ts) for sc in self.scenarios.values()]
+        if self.jobs == 1 or len(tasks) == 1:
+            results = []
+            for task in tasks:
+                results.append(_run_task(task))
+                if results[-1][1] is not None:
+                    break
+        else:
+            results = list(self._executor().map(_run_task, tasks))
+        metrics: dict[str, dict[str, Any]] = {}
+        for name, (m, failure) in zip(self.scenarios, results):
+            if failure is not None:
+                return metrics, f"{name}: {failure}"
+            metrics[name] = m
+        return metrics, None
+
+    # -- process pool ------------------------------------------------------------------
+
+    def _prebuild(self) -> None:
+        """Compile the loop once here, so that workers only load it from the cache."""
+        from ..codegen.compile import build
+        from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
+        from ..simulation.runner import CHUNK
+
+        sim = load_preset().simulation
+        options = ModelOptions(self.job.controller, sim.eso_input, sim.impedance_form,
+                               sim.substeps)
+        build(chunk_function(options, CHUNK), model_fingerprint(options))
+
+    def _executor(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            workers = min(self.jobs, len(self.scenarios), os.cpu_count() or 1)
+            self._pool = ProcessPoolExecutor(max_workers=max(workers, 1))
+        return self._pool
+
+    def close(self) -> None:
+        """Shut the worker pool down (a no-op when serial)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> ExactObjective:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
