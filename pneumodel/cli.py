@@ -1,4 +1,4 @@
-"""Command-line interface: ``pneumodel derive | simulate | compare``.
+"""Command-line interface: ``pneumodel derive | simulate | tune | compare``.
 
 Errors in the input print one line naming the field and its allowed range and exit with 2;
 a run that diverges or leaves physical bounds prints the time and state and exits with 1.
@@ -8,8 +8,10 @@ Neither writes any output file.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -81,6 +83,12 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="override a plant/impedance parameter, SI units (repeatable)")
     s.add_argument("--preset", type=Path, default=None, help="preset TOML (default: thesis)")
     s.add_argument("--vm", action="store_true", help="use the casadi VM instead of compiled C")
+
+    t = sub.add_parser("tune", help="tune a controller's gains: gradient stage on the "
+                       "surrogate + Nelder-Mead baseline, judged on the exact model")
+    t.add_argument("job", type=Path, metavar="JOB.toml")
+    t.add_argument("--out", type=Path, default=None,
+                   help="output folder for result.json (default: runs/tune-JOBNAME)")
 
     c = sub.add_parser("compare", help="thesis gains (and result files) x controllers x "
                        "scenarios: table, report, figures")
@@ -174,6 +182,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .tuning.jobs import load_job
+    from .tuning.run import solver_options, tune
+
+    job = load_job(args.job)
+    solver_options(job)  # validate before any simulation
+    out = args.out or Path("runs") / f"tune-{job.name}"
+    t0 = time.perf_counter()
+
+    def log(msg: str) -> None:
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr,
+              flush=True)
+
+    path = tune(job, out, log)
+    doc = json.loads(path.read_text())
+    state = "complete" if doc["complete"] else "INCOMPLETE (interrupted)"
+    print(f"wrote {path} ({state}): exact J thesis {doc['thesis']['exact_cost']:.4f}, "
+          f"tuned {doc['tuned']['exact_cost']:.4f}"
+          + (f", baseline {doc['baseline']['exact_cost']:.4f}" if "baseline" in doc else ""))
+    return 0 if doc["complete"] else 130
+
+
 def _parse_times(text: str | None) -> tuple[float, ...] | None:
     if text is None:
         return None
@@ -258,6 +288,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_derive(args)
         if args.command == "compare":
             return _cmd_compare(args)
+        if args.command == "tune":
+            return _cmd_tune(args)
         return _cmd_simulate(args)
     except InputError as exc:
         print(f"pneumodel: error: {exc}", file=sys.stderr)

@@ -17,6 +17,7 @@ from .compare import (
 from .markdown import render_report, write_report
 from .table import write_table
 from .thesis import evaluate_claims
+from .tradeoff import tradeoff_figure
 
 
 def write_comparison(
@@ -51,7 +52,7 @@ def write_comparison(
         if sweep_times
         else []
     )
-    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {"table": out_dir / "table.csv", "report": out_dir / "report.md"}
     write_table(runs, paths["table"])
     figures = (
@@ -59,6 +60,9 @@ def write_comparison(
         if any(g.name == "thesis" for g in gain_sets)
         else {}
     )
-    claims = evaluate_claims(runs) if figures else []
+    trade = tradeoff_figure(runs, out_dir / "figures" / "fig_tuning_tradeoff.png")
+    if trade is not None:
+        figures["fig_tuning_tradeoff"] = trade
+    claims = evaluate_claims(runs) if any(g.name == "thesis" for g in gain_sets) else []
     write_report(render_report(runs, sweep, claims, figures, out_dir, command), paths["report"])
     return {**paths, **figures}

@@ -150,11 +150,38 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
     ]
     if "fig_ts_sweep" in figures:
         lines += [f"![T_s sweep]({_rel(figures['fig_ts_sweep'], out_dir)})", ""]
+    lines += _tuned_section(runs, figures, out_dir)
     lines += ["## Figures", ""]
     for key, caption in FIGURE_CAPTIONS:
         if key in figures:
             lines += [f"**{caption}**", "", f"![{key}]({_rel(figures[key], out_dir)})", ""]
     return "\n".join(lines) + "\n"
+
+
+def _tuned_section(runs: list[RunSummary], figures: dict[str, Path], out_dir: Path) -> list[str]:
+    """Gain sets other than the thesis's: their gains and their metrics relative to thesis."""
+    others = [r for r in runs if r.gain_set != "thesis"]
+    if not others:
+        return []
+    base = {(r.controller, r.scenario): r.metrics for r in runs if r.gain_set == "thesis"}
+    lines = ["## Tuned gain sets", "",
+             "Ratios are against the thesis gains of the same controller and scenario.", "",
+             "| gain set | controller | scenario | gains | IAE / thesis | switches/s / thesis |",
+             "|---|---|---|---|---|---|"]
+    for r in others:
+        b = base.get((r.controller, r.scenario))
+        gains = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                          for k, v in r.gains.items())
+        iae = f"{r.metrics['iae_position_m_s'] / b['iae_position_m_s']:.3f}" if b else "—"
+        sps = (f"{r.metrics['switches_per_second'] / b['switches_per_second']:.4f}"
+               if b else "—")
+        lines.append(f"| {r.gain_set} | {LABEL[r.controller]} | {r.scenario} | {gains} | "
+                     f"{iae} | {sps} |")
+    lines.append("")
+    if "fig_tuning_tradeoff" in figures:
+        lines += ["Tracking against switching (free motion):", "",
+                  f"![tradeoff]({_rel(figures['fig_tuning_tradeoff'], out_dir)})", ""]
+    return lines
 
 
 def _cell(text: str) -> str:

@@ -27,6 +27,8 @@ import numpy as np
 
 from .surrogate import Surrogate, SurrogateSpec
 
+#: Surrogate cost reported where the surrogate diverges (J is ~1 per unit weight elsewhere).
+DIVERGED_COST = 1e3
 #: Default valve-smoothing widths, relative to the thesis gains' mean |u| per chamber.
 DEFAULT_RELATIVE_WIDTHS: tuple[float, ...] = (3.0, 1.0, 0.3)
 
@@ -128,7 +130,8 @@ class SurrogateObjective:
         self._cache: dict[tuple, tuple[float, np.ndarray]] = {}
         self._z_thesis = exact.log_from_gains({**exact.thesis_gains, "valve_threshold": max(
             float(exact.thesis_gains.get("valve_threshold", 0.0)), 1e-12)})
-        self.set_widths(self.u_scale)
+        self.widths = (self.u_scale, 1e-7, 0.1, 0.01 * self.u_scale)
+        self.normalisers = dict(exact.normalisers)
 
     def set_widths(self, valve_width: float) -> None:
         """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
@@ -151,7 +154,9 @@ class SurrogateObjective:
         try:
             metrics = self.surrogate.evaluate(z, self.widths)
         except FloatingPointError:
-            out = (float("nan"), np.full(len(z), np.nan))
+            # A diverged surrogate (state or sensitivities) at a trial point: a large finite
+            # cost makes IPOPT's line search reject the step instead of aborting on NaN.
+            out = (DIVERGED_COST, np.zeros(len(z)))
             self._cache[key] = out
             return out
         total = sum(self.weights.values())
@@ -189,12 +194,22 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
     result = GradientResult(gains=best_eval.gains, exact_cost=best_eval.cost)
     for k, rel in enumerate(relative_widths):
         t0 = time.perf_counter()
-        sur.set_widths(rel * sur.u_scale)
+        try:
+            sur.set_widths(rel * sur.u_scale)
+        except FloatingPointError as exc:
+            # No normaliser at this width: the stage is skipped and recorded as such.
+            ev = exact.evaluate(exact.gains_from_log(z))
+            result.stages.append(Stage(rel * sur.u_scale, float("nan"), ev.cost, ev.gains,
+                                       f"skipped: surrogate diverged at the thesis gains "
+                                       f"({exc})", 0, time.perf_counter() - t0))
+            continue
         cb = _Cost(f"surrogate_cost_{k}", sur.value_and_gradient, len(z))
         x = ca.MX.sym("z", len(z))
         solver = ca.nlpsol(f"tune_{k}", "ipopt", {"x": x, "f": cb(x)}, {
             "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter,
-            "ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-8,
+            # J is O(1) and gains matter to a few per cent: a loose tolerance saves surrogate
+            # rollouts (seconds each at the full horizon).
+            "ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-4,
             "ipopt.sb": "yes",
         })
         sol = solver(x0=z, lbx=lo, ubx=hi)

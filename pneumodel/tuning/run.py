@@ -1,0 +1,125 @@
+"""`pneumodel tune JOB.toml`: gradient stage, derivative-free baseline, result.json.
+
+The tuned gains are the gradient stage's answer (best by exact J over its continuation
+stages); the Nelder-Mead baseline runs on the same exact J so that the two can be compared.
+Ctrl-C stops the run: the best point evaluated so far is written, marked incomplete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..codegen.functions import ModelOptions, model_fingerprint
+from ..parameters import InputError, load_preset
+from ..report.outputs import versions
+from .baseline import run_baseline
+from .gradient import DEFAULT_RELATIVE_WIDTHS, tune_gradient
+from .jobs import TuningJob
+from .objective import Evaluation, ExactObjective
+
+#: Options of the job's [solver] table for the gradient stage.
+SOLVER_OPTIONS = {"relative_widths": "valve-smoothing widths per continuation stage, relative "
+                                      "to the thesis mean |u|", "max_iter": "IPOPT iterations "
+                                                                            "per stage"}
+
+
+def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int]:
+    """Validated (relative_widths, max_iter) from the job's [solver] table."""
+    opts = dict(job.solver)
+    unknown = [k for k in opts if k not in SOLVER_OPTIONS]
+    if unknown:
+        raise InputError(f"job.solver.{unknown[0]}: unknown option; allowed: "
+                         f"{', '.join(SOLVER_OPTIONS)}")
+    widths = opts.get("relative_widths", DEFAULT_RELATIVE_WIDTHS)
+    if (not isinstance(widths, list | tuple) or not widths
+            or not all(isinstance(w, int | float) and not isinstance(w, bool) and w > 0
+                       for w in widths)):
+        raise InputError("job.solver.relative_widths: a non-empty list of numbers > 0")
+    max_iter = opts.get("max_iter", 30)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+        raise InputError(f"job.solver.max_iter = {max_iter}: allowed range [1, inf) (integer)")
+    return tuple(float(w) for w in widths), max_iter
+
+
+def _evaluation_doc(ev: Evaluation) -> dict[str, Any]:
+    return {"gains": ev.gains, "exact_cost": ev.cost, "metrics": ev.metrics,
+            **({"failure": ev.failure} if ev.failure else {})}
+
+
+def _peak_memory_mb() -> float:
+    # ru_maxrss is in KiB on Linux; children are the scenario worker processes.
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, kids) / 1024
+
+
+def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None) -> Path:
+    """Run the job; write ``out_dir/result.json`` (atomically) and return its path."""
+    widths, max_iter = solver_options(job)
+    log = log or (lambda msg: None)
+    start = time.perf_counter()
+    sim = load_preset().simulation
+    doc: dict[str, Any] = {
+        "controller": job.controller, "job": job.as_dict(),
+        "scenarios": [name for name, _ in job.scenarios], "complete": False,
+        "model_hash": model_fingerprint(ModelOptions(job.controller, sim.eso_input,
+                                                     sim.impedance_form, sim.substeps)),
+        "versions": versions(),
+    }
+    with ExactObjective(job) as exact:
+        doc["thesis"] = _evaluation_doc(exact.thesis)
+        log(f"thesis gains: exact J = {exact.thesis.cost:.4f}")
+        try:
+            grad = tune_gradient(exact, widths, max_iter, progress=lambda k, w, js, je: log(
+                f"gradient stage {k + 1}/{len(widths)}: valve width {w:.3g} kg/s, "
+                f"surrogate J {js:.4f}, exact J {je:.4f}"))
+            doc["tuned"] = _evaluation_doc(exact.evaluate(grad.gains))
+            doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s}
+            doc["surrogate_trace"] = [
+                {"valve_width_kg_s": s.valve_width, "surrogate_cost": s.surrogate_cost,
+                 "exact_cost": s.exact_cost, "gains": s.gains, "status": s.status,
+                 "iterations": s.iterations, "wall_time_s": s.wall_time_s}
+                for s in grad.stages]
+            doc["solver"] = {"name": "ipopt", "hessian": "limited-memory",
+                             "status": [s.status for s in grad.stages],
+                             "iterations": sum(s.iterations for s in grad.stages)}
+            log(f"baseline: Nelder-Mead, budget {job.baseline.max_evaluations} evaluations")
+            base = run_baseline(exact)
+            doc["baseline"] = {"method": job.baseline.method, "gains": base.gains,
+                               "exact_cost": base.exact_cost, "evaluations": base.evaluations,
+                               "wall_time_s": base.wall_time_s, "message": base.message}
+            log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
+            doc["complete"] = True
+        except KeyboardInterrupt:
+            best = min([exact.thesis, *exact.evaluations], key=lambda e: e.cost)
+            doc.setdefault("tuned", _evaluation_doc(best))
+            doc["interrupted"] = "Ctrl-C: tuned holds the best point evaluated so far"
+        doc["exact_evaluations"] = len(exact.evaluations)
+    doc["wall_time_s"] = time.perf_counter() - start
+    doc["peak_memory_mb"] = _peak_memory_mb()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "result.json"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.floating | np.integer):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # an infinite J (failed run) is written as null, with its failure text
+    return obj

@@ -1,0 +1,108 @@
+"""`pneumodel tune`: a short job end to end, result.json contract, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from pneumodel.cli import main
+from pneumodel.report.compare import load_gain_set
+from pneumodel.simulation.runner import simulate
+from pneumodel.simulation.scenarios import SCENARIOS
+
+pytestmark = pytest.mark.slow
+
+JOB = """
+controller = "adrc"
+seed = 1
+horizon = 0.05
+[scenarios]
+free = 1.0
+[variables]
+omega_c = [1e3, 2e5]
+valve_threshold = [1e-3, 10.0]
+[weights]
+tracking = 1.0
+switching = 1.0
+[solver]
+relative_widths = [3.0, 1.0, 0.3]
+max_iter = 30
+[baseline]
+max_evaluations = 40
+"""
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tune")
+    job = d / "short.toml"
+    job.write_text(JOB)
+    assert main(["tune", str(job), "--out", str(d / "out")]) == 0
+    return d / "out" / "result.json"
+
+
+def test_result_contract(result):
+    doc = json.loads(result.read_text())
+    for key in ("controller", "job", "scenarios", "thesis", "tuned", "baseline",
+                "surrogate_trace", "solver", "wall_time_s", "peak_memory_mb", "model_hash",
+                "versions"):
+        assert key in doc
+    assert doc["complete"] is True and doc["controller"] == "adrc"
+    assert doc["job"]["variables"]["omega_c"] == [1e3, 2e5]
+    for part in ("thesis", "tuned"):
+        m = doc[part]["metrics"]["free"]
+        assert {"iae_position_m_s", "switches_per_second", "valve_excitations",
+                "sse_position_m", "control_effort"} <= set(m)
+    assert {"gains", "exact_cost", "evaluations", "wall_time_s"} <= set(doc["baseline"])
+    assert len(doc["surrogate_trace"]) == 3
+    assert all({"valve_width_kg_s", "surrogate_cost", "exact_cost"} <= set(s)
+               for s in doc["surrogate_trace"])
+
+
+def test_tuning_improves_the_exact_cost_and_matches_the_baseline(result):
+    doc = json.loads(result.read_text())
+    thesis, tuned = doc["thesis"]["exact_cost"], doc["tuned"]["exact_cost"]
+    assert thesis == pytest.approx(2.0, abs=1e-12)  # J(thesis) = W_track + W_switch
+    assert tuned < 0.6 * thesis  # measured 0.517
+    assert tuned <= 1.05 * doc["baseline"]["exact_cost"]  # measured 1.028
+    m, m0 = doc["tuned"]["metrics"]["free"], doc["thesis"]["metrics"]["free"]
+    assert m["switches_per_second"] < 0.1 * m0["switches_per_second"]
+    assert m["iae_position_m_s"] < 1.1 * m0["iae_position_m_s"]
+
+
+def test_recorded_metrics_equal_simulate(result):
+    doc = json.loads(result.read_text())
+    sc = dataclasses.replace(SCENARIOS["free"], duration=0.05)
+    gains = {k: v for k, v in doc["tuned"]["gains"].items()}
+    m = simulate("adrc", sc, gains=gains).metrics
+    rec = doc["tuned"]["metrics"]["free"]
+    for key in ("iae_position_m_s", "switches_per_second", "control_effort", "sse_position_m"):
+        assert rec[key] == m[key]
+    assert rec["valve_excitations"] == m["valve_excitations"]
+
+
+def test_result_is_a_gain_set_for_compare(result):
+    gs = load_gain_set(result)
+    assert gs.name == "result" and set(gs.gains) == {"adrc"}
+    assert gs.gains["adrc"]["valve_threshold"] == json.loads(result.read_text())["tuned"][
+        "gains"]["valve_threshold"]
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (("max_iter = 30", "max_iter = 0"), "job.solver.max_iter = 0: allowed range [1, inf)"),
+        (("max_iter = 30", "maxiter = 3"), "job.solver.maxiter: unknown option"),
+        (('controller = "adrc"', 'controller = "pid"'), "pid"),
+        (("omega_c = [1e3, 2e5]", "omega_c = [2e5, 1e3]"), "job.variables.omega_c"),
+    ],
+)
+def test_bad_jobs_exit_2_with_one_line(tmp_path, capsys, edit, fragment):
+    job = tmp_path / "bad.toml"
+    job.write_text(JOB.replace(*edit))
+    assert main(["tune", str(job), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
