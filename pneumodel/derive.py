@@ -16,6 +16,8 @@ from pathlib import Path
 
 import sympy as sp
 
+from .io import atomic_write_text
+
 RECORD_NAME = "RECORD.md"
 
 
@@ -115,7 +117,5 @@ def write_if_changed(path: Path, text: str) -> bool:
     """Write ``text`` atomically unless the file already holds it; return True if written."""
     if path.exists() and path.read_text() == text:
         return False
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
     return True

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..io import atomic_write_text
 from .compare import RunSummary, SweepPoint
 from .outputs import versions
 from .thesis import (
@@ -195,6 +196,4 @@ def _rel(path: Path, base: Path) -> str:
 
 def write_report(text: str, path: Path) -> None:
     """Write report.md atomically."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)

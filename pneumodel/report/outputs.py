@@ -13,6 +13,7 @@ import sympy
 
 from .. import __version__
 from ..codegen.functions import SCHEME_VERSION
+from ..io import atomic_write_text
 from ..simulation.runner import SimulationResult
 
 #: Columns of trajectory.csv in order; ESO columns only for controllers with an ESO.
@@ -71,15 +72,9 @@ def trajectory_table(result: SimulationResult) -> tuple[list[str], np.ndarray]:
     return names, np.column_stack([cols[n] for n in names])
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_metrics(result: SimulationResult, path: Path) -> None:
     """Write metrics.json (strict JSON: a NaN would raise instead of being written)."""
-    _atomic_write(path, json.dumps(metrics_document(result), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json.dumps(metrics_document(result), indent=2, allow_nan=False) + "\n")
 
 
 def write_trajectory(result: SimulationResult, path: Path) -> None:
@@ -87,7 +82,7 @@ def write_trajectory(result: SimulationResult, path: Path) -> None:
     names, rows = trajectory_table(result)
     lines = [",".join(names)]
     lines += [",".join(f"{v:.10g}" for v in row) for row in rows]
-    _atomic_write(path, "\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def write_run(result: SimulationResult, out_dir: Path) -> dict[str, Path]:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from pathlib import Path
 
+from ..io import atomic_write_text
 from .compare import RunSummary
 
 COLUMNS: tuple[str, ...] = (
@@ -49,6 +49,4 @@ def write_table(runs: list[RunSummary], path: Path) -> None:
     writer.writeheader()
     for run in runs:
         writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row(run).items()})
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
+    atomic_write_text(path, buf.getvalue())

@@ -8,7 +8,6 @@ Ctrl-C stops the run: the best point evaluated so far is written, marked incompl
 from __future__ import annotations
 
 import json
-import os
 import resource
 import time
 from collections.abc import Callable
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..codegen.functions import ModelOptions, model_fingerprint
+from ..io import atomic_write_text
 from ..parameters import InputError, load_preset
 from ..report.outputs import versions
 from .baseline import run_baseline
@@ -107,9 +107,7 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     doc["peak_memory_mb"] = _peak_memory_mb()
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "result.json"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
     return path
 
 
