@@ -132,12 +132,16 @@ class SurrogateObjective:
             float(exact.thesis_gains.get("valve_threshold", 0.0)), 1e-12)})
         self.widths = (self.u_scale, 1e-7, 0.1, 0.01 * self.u_scale)
         self.normalisers = dict(exact.normalisers)
+        #: Surrogate rollouts allowed per stage (each costs seconds at the full horizon).
+        self.budget = 10**9
+        self.rollouts = 0
 
     def set_widths(self, valve_width: float) -> None:
         """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
         gains, so that J_sur(thesis) = sum of the weights at every width (and, as the widths
         shrink, the normalisers tend to the exact ones)."""
         self.widths = (valve_width, 1e-7, 0.1, 0.01 * self.u_scale)
+        self.rollouts = 0
         metrics = self.surrogate.evaluate(self._z_thesis, self.widths)
         self.normalisers = {s: {k: getattr(m, k) for k in ("iae_position_m_s",
                                                            "switches_per_second",
@@ -145,10 +149,18 @@ class SurrogateObjective:
                             for s, m in zip(self.weights, metrics)}
 
     def value_and_gradient(self, z: np.ndarray) -> tuple[float, np.ndarray]:
-        """J_sur(z) and dJ_sur/dz at the current widths (NaN if the surrogate diverges)."""
+        """J_sur(z) and dJ_sur/dz at the current widths.
+
+        Where the surrogate diverges, or once the stage's rollout budget is spent, the cost is
+        :data:`DIVERGED_COST` (the line search then rejects the step, and IPOPT stops at its
+        last accepted iterate): a deterministic bound on the stage's run time.
+        """
         key = (tuple(np.round(z, 15)), self.widths)
         if key in self._cache:
             return self._cache[key]
+        if self.rollouts >= self.budget:
+            return DIVERGED_COST, np.zeros(len(z))
+        self.rollouts += 1
         job, norm = self.exact.job, self.normalisers
         w = job.weights
         try:
@@ -174,7 +186,7 @@ class SurrogateObjective:
 
 
 def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int = 30,
-                  progress=None) -> GradientResult:
+                  progress=None, rollouts_per_stage: int | None = None) -> GradientResult:
     """Continuation of IPOPT (L-BFGS) solves on the surrogate; best stage by exact J.
 
     Parameters
@@ -182,11 +194,14 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
     exact : :class:`~pneumodel.tuning.objective.ExactObjective` of the job.
     relative_widths : valve-smoothing widths per stage, relative to the thesis mean |u|.
     max_iter : IPOPT iterations per stage.
+    rollouts_per_stage : surrogate rollouts per stage (default 3 x max_iter): line searches
+        can otherwise take many trial points in a rugged stage.
     progress : called as ``progress(stage, width, surrogate_cost, exact_cost)``.
     """
     start = time.perf_counter()
     job = exact.job
     sur = SurrogateObjective(exact)
+    sur.budget = rollouts_per_stage or 3 * max_iter
     z = np.array(exact.z_start, dtype=float)
     lo = np.log([v.lo for v in job.variables])
     hi = np.log([v.hi for v in job.variables])
@@ -218,8 +233,11 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
         if np.all(np.isfinite(z_new)):
             z = z_new
         ev = exact.evaluate(exact.gains_from_log(z))
+        status = stats["return_status"]
+        if sur.rollouts >= sur.budget:
+            status = f"rollout budget ({sur.budget}) spent; {status}"
         stage = Stage(valve_width=sur.widths[0], surrogate_cost=float(sol["f"]),
-                      exact_cost=ev.cost, gains=ev.gains, status=stats["return_status"],
+                      exact_cost=ev.cost, gains=ev.gains, status=status,
                       iterations=int(stats["iter_count"]),
                       wall_time_s=time.perf_counter() - t0)
         result.stages.append(stage)

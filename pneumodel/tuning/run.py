@@ -26,13 +26,16 @@ from .jobs import TuningJob
 from .objective import Evaluation, ExactObjective
 
 #: Options of the job's [solver] table for the gradient stage.
-SOLVER_OPTIONS = {"relative_widths": "valve-smoothing widths per continuation stage, relative "
-                                      "to the thesis mean |u|", "max_iter": "IPOPT iterations "
-                                                                            "per stage"}
+SOLVER_OPTIONS = {
+    "relative_widths": "valve-smoothing widths per continuation stage, relative to the thesis "
+                       "mean |u|",
+    "max_iter": "IPOPT iterations per stage",
+    "rollouts_per_stage": "surrogate rollouts per stage (default 3 x max_iter)",
+}
 
 
-def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int]:
-    """Validated (relative_widths, max_iter) from the job's [solver] table."""
+def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int, int]:
+    """Validated (relative_widths, max_iter, rollouts_per_stage) from the job's [solver]."""
     opts = dict(job.solver)
     unknown = [k for k in opts if k not in SOLVER_OPTIONS]
     if unknown:
@@ -46,7 +49,11 @@ def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int]:
     max_iter = opts.get("max_iter", 30)
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
         raise InputError(f"job.solver.max_iter = {max_iter}: allowed range [1, inf) (integer)")
-    return tuple(float(w) for w in widths), max_iter
+    rollouts = opts.get("rollouts_per_stage", 3 * max_iter)
+    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
+        raise InputError(f"job.solver.rollouts_per_stage = {rollouts}: allowed range [1, inf) "
+                         "(integer)")
+    return tuple(float(w) for w in widths), max_iter, rollouts
 
 
 def _evaluation_doc(ev: Evaluation) -> dict[str, Any]:
@@ -63,7 +70,7 @@ def _peak_memory_mb() -> float:
 
 def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None) -> Path:
     """Run the job; write ``out_dir/result.json`` (atomically) and return its path."""
-    widths, max_iter = solver_options(job)
+    widths, max_iter, rollouts = solver_options(job)
     log = log or (lambda msg: None)
     start = time.perf_counter()
     sim = load_preset().simulation
@@ -78,9 +85,10 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
         doc["thesis"] = _evaluation_doc(exact.thesis)
         log(f"thesis gains: exact J = {exact.thesis.cost:.4f}")
         try:
-            grad = tune_gradient(exact, widths, max_iter, progress=lambda k, w, js, je: log(
-                f"gradient stage {k + 1}/{len(widths)}: valve width {w:.3g} kg/s, "
-                f"surrogate J {js:.4f}, exact J {je:.4f}"))
+            grad = tune_gradient(exact, widths, max_iter, rollouts_per_stage=rollouts,
+                                 progress=lambda k, w, js, je: log(
+                                     f"gradient stage {k + 1}/{len(widths)}: valve width "
+                                     f"{w:.3g} kg/s, surrogate J {js:.4f}, exact J {je:.4f}"))
             doc["tuned"] = _evaluation_doc(exact.evaluate(grad.gains))
             doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s}
             doc["surrogate_trace"] = [
