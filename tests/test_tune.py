@@ -106,3 +106,21 @@ def test_bad_jobs_exit_2_with_one_line(tmp_path, capsys, edit, fragment):
     err = capsys.readouterr().err
     assert fragment in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_writes_the_best_point_so_far_marked_incomplete(tmp_path, monkeypatch):
+    from pneumodel.tuning import run
+    from pneumodel.tuning.jobs import load_job
+
+    def interrupted(exact, *args, **kwargs):
+        exact.evaluate({**exact.base_gains, "valve_threshold": 2.0, "omega_c": 5e4})
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run, "tune_gradient", interrupted)
+    job = tmp_path / "short.toml"
+    job.write_text(JOB.replace("horizon = 0.05", "horizon = 0.02"))
+    path = run.tune(load_job(job), tmp_path / "out")
+    doc = json.loads(path.read_text())
+    assert doc["complete"] is False and "Ctrl-C" in doc["interrupted"]
+    assert doc["tuned"]["gains"]["valve_threshold"] == 2.0  # better than the thesis gains
+    assert doc["tuned"]["exact_cost"] < doc["thesis"]["exact_cost"]
