@@ -1,0 +1,73 @@
+"""The committed tuning results: in sync with their job files and the current model, and
+meeting the targets of the tuning issue (judged on the exact model's metrics they record)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pneumodel.codegen.functions import ModelOptions, model_fingerprint
+from pneumodel.parameters import load_preset
+from pneumodel.tuning.jobs import load_job
+
+ROOT = Path(__file__).resolve().parents[1] / "tuning"
+RESULTS = sorted((ROOT / "results").glob("*.json"))
+
+
+def test_every_thesis_job_has_a_result():
+    names = {p.stem for p in RESULTS}
+    assert {"adrc-thesis", "smc-thesis", "eso-smc-thesis"} <= names
+
+
+@pytest.mark.parametrize("path", RESULTS, ids=lambda p: p.stem)
+def test_result_matches_job_and_model(path):
+    doc = json.loads(path.read_text())
+    job = load_job(ROOT / "jobs" / f"{path.stem}.toml")
+    assert doc["job"] == json.loads(json.dumps(job.as_dict()))  # re-run the job if this fails
+    sim = load_preset().simulation
+    options = ModelOptions(job.controller, sim.eso_input, sim.impedance_form, sim.substeps)
+    assert doc["model_hash"] == model_fingerprint(options)  # the model changed: re-run
+    assert doc["complete"] is True
+    assert doc["wall_time_s"] < 600 and doc["peak_memory_mb"] < 4096
+
+
+def _ratios(name):
+    doc = json.loads((ROOT / "results" / f"{name}.json").read_text())
+    th, tu = doc["thesis"]["metrics"], doc["tuned"]["metrics"]
+    iae = sum(m["iae_position_m_s"] for m in tu.values()) / sum(
+        m["iae_position_m_s"] for m in th.values())
+    sps = sum(m["switches_per_second"] for m in tu.values()) / sum(
+        m["switches_per_second"] for m in th.values())
+    return doc, iae, sps
+
+
+@pytest.mark.parametrize("name", ["adrc-thesis", "smc-thesis"])
+def test_targets_on_the_exact_model(name):
+    """Switching at most 1/10 of the thesis gains' (here ~1/100) at IAE <= 1.05x, and the
+    gradient-tuned J within 5 % of the derivative-free baseline's."""
+    doc, iae, sps = _ratios(name)
+    assert sps <= 0.011 and iae <= 1.05
+    assert doc["tuned"]["exact_cost"] <= 1.05 * doc["baseline"]["exact_cost"]
+
+
+def test_eso_smc_improves_but_misses_the_targets():
+    """Known shortfall: the smoothed ESO-SMC loop diverges at narrow widths, so the gradient
+    stage stops early (J 1.17 against the baseline's 1.03; switching 1/8 of the thesis's).
+    This pins what it does reach; tighten it when the gradient stage improves."""
+    doc, iae, sps = _ratios("eso-smc-thesis")
+    assert doc["tuned"]["exact_cost"] < 0.6 * doc["thesis"]["exact_cost"]
+    assert iae <= 1.05 and sps < 0.13
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", RESULTS, ids=lambda p: p.stem)
+def test_recorded_metrics_equal_simulate(path):
+    from pneumodel.simulation.runner import simulate
+
+    doc = json.loads(path.read_text())
+    m = simulate(doc["controller"], "free", gains=doc["tuned"]["gains"]).metrics
+    rec = doc["tuned"]["metrics"]["free"]
+    for key in ("iae_position_m_s", "switches_per_second", "control_effort", "sse_position_m"):
+        assert rec[key] == m[key]
