@@ -121,3 +121,24 @@ def test_notebook_runs_fast_and_matches_its_ipynb(tmp_path, monkeypatch):
     runpy.run_path(str(script), run_name="__main__")
     assert (tmp_path / "nb" / "report.md").exists() and (tmp_path / "nb" / "table.csv").exists()
     assert os.listdir(tmp_path / "nb" / "figures")
+
+
+def test_a_failing_tuned_gain_set_is_a_row_not_an_abort(tmp_path):
+    import pickle
+
+    from pneumodel.report.compare import Job, run_job
+    from pneumodel.report.table import write_table
+    from pneumodel.simulation.runner import SimulationFailure
+
+    # Tuned on free motion only, this deadband cannot hold chamber 1 against the leak.
+    gains = json.loads((ROOT / "tuning" / "results" / "adrc-pareto-sw10.json").read_text())[
+        "tuned"]["gains"]
+    run = run_job(Job("sw10", "adrc", "leak", gains))
+    assert run.failure is not None and "non-positive chamber pressure" in run.failure
+    write_table([run], tmp_path / "t.csv")
+    assert "non-positive chamber pressure" in (tmp_path / "t.csv").read_text()
+    with pytest.raises(SimulationFailure):
+        run_job(Job("thesis", "adrc", "leak", gains))  # the reproduction itself must not fail
+    exc = SimulationFailure(0.5, {"p1": -1.0}, "non-positive chamber pressure")
+    again = pickle.loads(pickle.dumps(exc))  # crosses process pools intact
+    assert (again.t, again.state, str(again)) == (exc.t, exc.state, str(exc))

@@ -58,6 +58,7 @@ class RunSummary:
     trajectory: dict[str, np.ndarray] = field(repr=False)
     window: dict[str, np.ndarray] = field(repr=False)
     valve_duty: dict[str, np.ndarray] = field(repr=False)
+    failure: str | None = None  # set (and metrics empty) when the run failed
 
 
 @dataclass(frozen=True)
@@ -123,15 +124,17 @@ def jobs_for(
 
 def run_job(job: Job) -> RunSummary:
     """Simulate one job (top level, so that worker processes can pickle it)."""
-    from ..simulation.runner import simulate
+    from ..simulation.runner import SimulationFailure, simulate
 
-    r = simulate(
-        job.controller,
-        job.scenario,
-        gains=job.gains,
-        settings=job.settings,
-        window=VALVE_WINDOWS.get(job.scenario),
-    )
+    try:
+        r = simulate(job.controller, job.scenario, gains=job.gains, settings=job.settings,
+                     window=VALVE_WINDOWS.get(job.scenario))
+    except SimulationFailure as exc:
+        if job.gain_set == "thesis":
+            raise  # the reproduction itself failed: nothing to report
+        # A tuned gain set may fail in a scenario it was not tuned for: a row, not an abort.
+        return RunSummary(job.gain_set, job.controller, job.scenario, dict(job.gains), {},
+                          float("nan"), 0, {}, "", {}, {}, {}, failure=str(exc))
     return RunSummary(
         gain_set=job.gain_set,
         controller=job.controller,

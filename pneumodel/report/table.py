@@ -17,12 +17,16 @@ COLUMNS: tuple[str, ...] = (
     "valve_excitations_v4", "chamber1_excitations", "switches_per_second", "control_effort",
     "rms_pressure_error_ch1_pa", "rms_pressure_error_ch2_pa",
     "settling_time_step1_s", "settling_time_step2_s", "settling_time_step3_s",
-    "max_wall_force_n", "gains", "model_hash",
+    "max_wall_force_n", "gains", "model_hash", "failure",
 )
 
 
 def row(run: RunSummary) -> dict[str, object]:
     """The table row of one run (metrics as in metrics.json of `simulate`)."""
+    if run.failure is not None:
+        return {"gain_set": run.gain_set, "controller": run.controller,
+                "scenario": run.scenario, "gains": json.dumps(run.gains, sort_keys=True),
+                "failure": run.failure}
     m = run.metrics
     out: dict[str, object] = {
         "gain_set": run.gain_set, "controller": run.controller, "scenario": run.scenario,
@@ -34,6 +38,7 @@ def row(run: RunSummary) -> dict[str, object]:
         "rms_pressure_error_ch2_pa": m["rms_pressure_error_pa"][1],
         "max_wall_force_n": m["max_wall_force_n"],
         "gains": json.dumps(run.gains, sort_keys=True), "model_hash": run.model_hash,
+        "failure": "",
     }
     for j, v in enumerate(m["valve_excitations"], start=1):
         out[f"valve_excitations_v{j}"] = v

@@ -17,7 +17,7 @@ def tradeoff_figure(runs: list[RunSummary], path: Path, scenario: str = "free") 
     """IAE [mm s] against switches per second [1/s] in ``scenario``, one panel per controller
     that has gain sets besides ``thesis``; gain sets named ``*pareto*`` are joined by a line.
     Returns the path, or None when there is nothing but the thesis gains."""
-    pts = [r for r in runs if r.scenario == scenario]
+    pts = [r for r in runs if r.scenario == scenario and r.failure is None]
     controllers = [c for c in CONTROLLER_LABELS
                    if any(r.controller == c and r.gain_set != "thesis" for r in pts)]
     if not controllers:

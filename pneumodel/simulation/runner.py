@@ -41,6 +41,9 @@ class SimulationFailure(RuntimeError):
         values = ", ".join(f"{k}={v:.6g}" for k, v in self.state.items())
         super().__init__(f"simulation failed at t = {t:.7f} s ({reason}): {values}")
 
+    def __reduce__(self):  # picklable across process pools (args differ from Exception's)
+        return (SimulationFailure, (self.t, self.state, self.reason))
+
 
 @dataclass
 class SimulationResult:
