@@ -110,8 +110,8 @@ def _versions() -> str:
 
 
 def _cmd_derive(args: argparse.Namespace) -> int:
-    from .codegen.compile import build, compiler
-    from .codegen.functions import ModelOptions, chunk_function, model_fingerprint
+    from .codegen.compile import compiler
+    from .codegen.functions import ModelOptions
     from .derive import (
         RECORD_NAME,
         find_derivations_dir,
@@ -120,7 +120,7 @@ def _cmd_derive(args: argparse.Namespace) -> int:
         write_if_changed,
     )
     from .parameters import load_preset
-    from .simulation.runner import CHUNK
+    from .simulation.runner import build_loop
 
     directory = find_derivations_dir(args.derivations_dir)
     if directory is None:
@@ -145,8 +145,8 @@ def _cmd_derive(args: argparse.Namespace) -> int:
     cc = compiler()
     print(f"compiler: {cc[1] if cc else 'none (casadi VM fallback)'}")
     for controller in CONTROLLERS:
-        options = ModelOptions(controller, sim.eso_input, sim.impedance_form, sim.substeps)
-        result = build(chunk_function(options, CHUNK), model_fingerprint(options))
+        options = ModelOptions.from_settings(controller, sim)
+        result = build_loop(options)
         where = {"cache": "from cache", "compiled": "compiled", "vm": "casadi VM (not compiled)"}
         print(f"  {options.tag():36s} {where[result.origin]:12s} {result.path or ''}")
     return 0

@@ -52,6 +52,13 @@ class ModelOptions:
     def tag(self) -> str:
         return f"{self.controller}-{self.eso_input}-{self.impedance_form}-n{self.substeps}"
 
+    @classmethod
+    def from_settings(cls, controller: str, settings, substeps: int | None = None) -> ModelOptions:
+        """Options of ``controller`` under simulation ``settings`` (a SimulationSettings);
+        ``substeps`` overrides theirs."""
+        n = settings.substeps if substeps is None else substeps
+        return cls(controller, settings.eso_input, settings.impedance_form, n)
+
 
 class CasadiSymbols:
     """casadi SX counterparts of the sympy symbols, grouped as the function inputs."""

@@ -185,18 +185,14 @@ def run_sweep_job(job: Job) -> SweepPoint:
 
 def _prebuild(jobs: Sequence[Job]) -> None:
     """Compile every needed loop once in this process, so workers only load from the cache."""
-    from ..codegen.compile import build
-    from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
-    from ..simulation.runner import CHUNK
+    from ..codegen.functions import ModelOptions
+    from ..simulation.runner import build_loop
 
     sim = load_preset().simulation
-    seen = set()
-    for job in jobs:
-        n = int(job.settings.get("substeps", sim.substeps))
-        options = ModelOptions(job.controller, sim.eso_input, sim.impedance_form, n)
-        if options not in seen:
-            seen.add(options)
-            build(chunk_function(options, CHUNK), model_fingerprint(options))
+    options = {ModelOptions.from_settings(job.controller, sim, job.settings.get("substeps"))
+               for job in jobs}
+    for opt in sorted(options, key=ModelOptions.tag):
+        build_loop(opt)
 
 
 def run_parallel(

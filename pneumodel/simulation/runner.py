@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import __version__
-from ..codegen.compile import NativeCaller, build
+from ..codegen.compile import BuildResult, NativeCaller, build
 from ..codegen.functions import (
     RECORD_NAMES,
     STATE_NAMES,
@@ -85,6 +85,11 @@ def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: 
         raise SimulationFailure((k0 + i) * ts, state, why)
 
 
+def build_loop(options: ModelOptions, compiled: bool = True) -> BuildResult:
+    """The chunked closed loop of ``options``: compiled (from the cache) or the casadi VM."""
+    return build(chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled)
+
+
 def simulate(
     controller: str,
     scenario: str | Scenario,
@@ -122,9 +127,9 @@ def simulate(
     merged_params = {**dict(sc.parameter_overrides), **(params or {})}
     cfg = base.with_overrides(controller, merged_params, gains, settings)
     sim = cfg.simulation
-    options = ModelOptions(controller, sim.eso_input, sim.impedance_form, sim.substeps * refine)
+    options = ModelOptions.from_settings(controller, sim, sim.substeps * refine)
     fingerprint = model_fingerprint(options)
-    built = build(chunk_function(options, CHUNK), fingerprint, compiled=compiled)
+    built = build_loop(options, compiled)
     if built.path is not None:
         fn = NativeCaller(built.function, built.path)
     else:

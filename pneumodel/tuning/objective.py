@@ -272,14 +272,10 @@ class ExactObjective:
 
     def _prebuild(self) -> None:
         """Compile the loop once here, so that workers only load it from the cache."""
-        from ..codegen.compile import build
-        from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
-        from ..simulation.runner import CHUNK
+        from ..codegen.functions import ModelOptions
+        from ..simulation.runner import build_loop
 
-        sim = load_preset().simulation
-        options = ModelOptions(self.job.controller, sim.eso_input, sim.impedance_form,
-                               sim.substeps)
-        build(chunk_function(options, CHUNK), model_fingerprint(options))
+        build_loop(ModelOptions.from_settings(self.job.controller, load_preset().simulation))
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:

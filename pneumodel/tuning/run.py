@@ -77,8 +77,7 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     doc: dict[str, Any] = {
         "controller": job.controller, "job": job.as_dict(),
         "scenarios": [name for name, _ in job.scenarios], "complete": False,
-        "model_hash": model_fingerprint(ModelOptions(job.controller, sim.eso_input,
-                                                     sim.impedance_form, sim.substeps)),
+        "model_hash": model_fingerprint(ModelOptions.from_settings(job.controller, sim)),
         "versions": versions(),
     }
     with ExactObjective(job) as exact:

@@ -70,9 +70,12 @@ class SurrogateSpec:
                 raise InputError(f"variables.{v}: not a gain of {self.controller}; allowed: "
                                  f"{', '.join(allowed)}")
 
+    def model_options(self) -> ModelOptions:
+        """The exact model's options this surrogate smooths."""
+        return ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps)
+
     def tag(self) -> str:
-        opts = ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps)
-        return f"surrogate-{opts.tag()}-{'-'.join(self.variables)}"
+        return f"surrogate-{self.model_options().tag()}-{'-'.join(self.variables)}"
 
 
 def _parameters_of(p_fixed: ca.SX, z: ca.SX, spec: SurrogateSpec) -> ca.SX:
@@ -192,9 +195,7 @@ class Surrogate:
             self._inputs.append((cfg, p, initial_state(cfg.parameters, sc)))
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
-        built = build(fn, model_fingerprint(ModelOptions(spec.controller, spec.eso_input,
-                                                         spec.impedance_form, spec.substeps))
-                      + spec.tag())
+        built = build(fn, model_fingerprint(spec.model_options()) + spec.tag())
         self._fn = NativeCaller(built.function, built.path) if built.path else \
             (lambda *a: [np.asarray(o) for o in built.function(*a)])
         self.backend = built.origin
