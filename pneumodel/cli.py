@@ -31,9 +31,10 @@ def _interactive() -> bool:
 
 
 @contextmanager
-def _progress() -> Iterator[Callable[[str, int, int], None] | None]:
-    """A rich progress display in a terminal: yields ``report(task, done, total)``; under CI or
-    without a terminal yields None (quiet)."""
+def _progress() -> Iterator[Callable[..., None] | None]:
+    """A rich progress display in a terminal: yields ``report(task, done, total, info="")``
+    (``info`` is shown after the task's name); under CI or without a terminal yields None
+    (quiet)."""
     if not _interactive():
         yield None
         return
@@ -43,10 +44,11 @@ def _progress() -> Iterator[Callable[[str, int, int], None] | None]:
                    MofNCompleteColumn(), TimeElapsedColumn(), transient=True)
     tasks: dict[str, int] = {}
 
-    def report(task: str, done: int, total: int) -> None:
+    def report(task: str, done: int, total: int, info: str = "") -> None:
         if task not in tasks:
             tasks[task] = bar.add_task(task, total=total)
-        bar.update(tasks[task], completed=done)
+        bar.update(tasks[task], completed=done, total=total,
+                   description=f"{task} {info}".rstrip())
 
     with bar:
         yield report
@@ -195,7 +197,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr,
               flush=True)
 
-    path = tune(job, out, log)
+    with _progress() as report:
+        path = tune(job, out, log, progress=report)
     doc = json.loads(path.read_text())
     state = "complete" if doc["complete"] else "INCOMPLETE (interrupted)"
     print(f"wrote {path} ({state}): exact J thesis {doc['thesis']['exact_cost']:.4f}, "

@@ -43,22 +43,25 @@ def _ratios(name):
     return doc, iae, sps
 
 
-@pytest.mark.parametrize("name", ["adrc-thesis", "smc-thesis"])
+#: Summed switches/s tuned / thesis, as measured (the target is 1/10, the aim 1/100).
+MEASURED_SWITCHING = {"adrc-thesis": 0.011, "smc-thesis": 0.011, "eso-smc-thesis": 0.03}
+
+
+@pytest.mark.parametrize("name", sorted(MEASURED_SWITCHING))
 def test_targets_on_the_exact_model(name):
-    """Switching at most 1/10 of the thesis gains' (here ~1/100) at IAE <= 1.05x, and the
-    gradient-tuned J within 5 % of the derivative-free baseline's."""
+    """Switching at most 1/10 of the thesis gains' at IAE <= 1.05x, and the gradient-tuned J
+    within 5 % of the derivative-free baseline's."""
     doc, iae, sps = _ratios(name)
-    assert sps <= 0.011 and iae <= 1.05
+    assert sps <= min(0.1, MEASURED_SWITCHING[name]) and iae <= 1.05
     assert doc["tuned"]["exact_cost"] <= 1.05 * doc["baseline"]["exact_cost"]
 
 
-def test_eso_smc_improves_but_misses_the_targets():
-    """Known shortfall: the smoothed ESO-SMC loop diverges at narrow widths, so the gradient
-    stage stops early (J 1.17 against the baseline's 1.03; switching 1/8 of the thesis's).
-    This pins what it does reach; tighten it when the gradient stage improves."""
-    doc, iae, sps = _ratios("eso-smc-thesis")
-    assert doc["tuned"]["exact_cost"] < 0.6 * doc["thesis"]["exact_cost"]
-    assert iae <= 1.05 and sps < 0.13
+def test_eso_smc_gradient_stage_improves_on_its_screened_start():
+    """ESO-SMC starts from a seeded screening on exact J; the answer must come from a
+    continuation stage and beat every screened point, or the gradient stage did nothing."""
+    doc = json.loads((ROOT / "results" / "eso-smc-thesis.json").read_text())
+    assert doc["gradient"]["source"].startswith("start 0, stage")
+    assert doc["tuned"]["exact_cost"] < doc["screening"]["best_exact_cost"]
 
 
 @pytest.mark.slow

@@ -59,3 +59,23 @@ def test_gradients_match_finite_differences(controller, gains, widths):
             fd = (getattr(up, key) - getattr(down, key)) / (2 * step)
             scale = max(abs(fd), 1e-3 * abs(getattr(m, key)))
             assert abs(m.gradient[key][i] - fd) <= 1e-4 * scale, (key, i)
+
+
+def test_threaded_scenarios_equal_serial_bit_for_bit():
+    """Scenarios run in threads, each with its own compiled caller and buffers: the metrics
+    and gradients must not depend on that (shared work buffers would mix them up)."""
+    gains = {"omega_c": 5e4, "valve_threshold": 0.5}
+    sur = Surrogate(SurrogateSpec("adrc", tuple(gains)), ("free", "contact", "leak"),
+                    horizon=HORIZON)
+    z, widths = np.log(list(gains.values())), (1.0, 1e-7, 0.1, 0.01)
+    sur.threads = 1
+    serial = sur.evaluate(z, widths)
+    sur.threads = 3
+    threaded = sur.evaluate(z, widths)
+    for a, b in zip(serial, threaded):
+        assert (a.iae_position_m_s, a.switches_per_second, a.control_effort) == (
+            b.iae_position_m_s, b.switches_per_second, b.control_effort)
+        for key in a.gradient:
+            assert np.array_equal(a.gradient[key], b.gradient[key])
+    # the scenarios differ, so a mix-up could not pass unnoticed
+    assert serial[0].iae_position_m_s != serial[1].iae_position_m_s

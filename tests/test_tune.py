@@ -124,3 +124,44 @@ def test_ctrl_c_writes_the_best_point_so_far_marked_incomplete(tmp_path, monkeyp
     assert doc["complete"] is False and "Ctrl-C" in doc["interrupted"]
     assert doc["tuned"]["gains"]["valve_threshold"] == 2.0  # better than the thesis gains
     assert doc["tuned"]["exact_cost"] < doc["thesis"]["exact_cost"]
+
+
+def test_screening_and_multi_start(tmp_path):
+    """[solver] screening/starts: the Sobol points are scored on exact J, the continuations
+    start from the best ones, and the answer is the best exact J of all points visited."""
+    job = tmp_path / "screen.toml"
+    job.write_text(JOB.replace("horizon = 0.05", "horizon = 0.02")
+                   .replace("relative_widths = [3.0, 1.0, 0.3]\nmax_iter = 30",
+                            "relative_widths = [3.0]\nmax_iter = 4\nscreening = 4\nstarts = 2")
+                   .replace("max_evaluations = 40", "max_evaluations = 5"))
+    from pneumodel.tuning.jobs import load_job
+    from pneumodel.tuning.run import tune
+
+    calls = []
+    path = tune(load_job(job), tmp_path / "out", progress=lambda *a: calls.append(a))
+    doc = json.loads(path.read_text())
+    # the progress display sees every surrogate rollout and every baseline evaluation
+    rollouts = [c for c in calls if c[0].startswith("start")]
+    assert {c[0].split(" (")[0] for c in rollouts} == {"start 1 stage 1/1", "start 2 stage 1/1"}
+    assert all(c[2] == 12 and 1 <= c[1] <= 12 and c[3].startswith("surrogate J ")
+               for c in rollouts)  # budget: 3 x max_iter
+    baseline = [c for c in calls if c[0].startswith("baseline")]
+    assert baseline[-1][1] == doc["baseline"]["evaluations"] and baseline[-1][2] == 5
+    assert baseline[-1][3] == f"best exact J {doc['baseline']['exact_cost']:.4f}"
+    screened = doc["screening"]["evaluations"]
+    assert doc["screening"]["points"] == 4 and len(screened) == 4
+    assert len({p["gains"]["omega_c"] for p in screened}) == 4
+    # candidates: the job's start and the screening points; the two continuations start
+    # from the two best by exact J
+    costs = [doc["gradient"]["start"]["exact_cost"], *[p["exact_cost"] for p in screened]]
+    assert doc["gradient"]["start_points"] == sorted(range(5), key=lambda i: costs[i])[:2]
+    assert [s["start"] for s in doc["surrogate_trace"]] == [0, 1]
+    visited = costs + [s["exact_cost"] for s in doc["surrogate_trace"]]
+    assert doc["tuned"]["exact_cost"] == min(visited) < 0.8 * doc["thesis"]["exact_cost"]
+    best = min(screened, key=lambda p: p["exact_cost"])
+    sc = dataclasses.replace(SCENARIOS["free"], duration=0.02)
+    m = simulate("adrc", sc, gains=best["gains"]).metrics
+    n = doc["thesis"]["metrics"]["free"]
+    assert best["exact_cost"] == pytest.approx(
+        m["iae_position_m_s"] / n["iae_position_m_s"]
+        + m["switches_per_second"] / n["switches_per_second"], rel=1e-12)

@@ -155,3 +155,20 @@ def test_nelder_mead_budget_is_validated():
         nelder_mead(obj, 0, 1)
     result = nelder_mead(obj, 3, 1)
     assert result.evaluations == 3 and len(result.history) == 3
+
+
+def test_evaluate_many_equals_evaluate_one_by_one():
+    job = _job(horizon=0.02, scenarios={"free": 1.0, "contact": 1.0})
+    candidates = [{"omega_c": 3e4, "valve_threshold": 0.5}, {"omega_c": 1e4},
+                  {"omega_c": 3e4, "valve_threshold": 0.5}]
+    batch = ExactObjective(job, jobs=2)
+    try:
+        many = batch.evaluate_many(candidates)
+    finally:
+        batch.close()
+    assert len(batch.evaluations) == 2 and batch.cache_hits == 1  # the repeat is not re-run
+    assert many[0] is many[2]
+    single = ExactObjective(job, jobs=1)
+    for got, gains in zip(many, candidates):
+        ref = single.evaluate(gains)
+        assert got.cost == ref.cost and got.metrics == ref.metrics and got.gains == ref.gains

@@ -9,6 +9,7 @@ evaluation is a deterministic simulation, so the same job and seed give the same
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,7 +74,8 @@ def initial_simplex(
     return simplex
 
 
-def nelder_mead(objective: ExactObjective, budget: int, seed: int) -> BaselineResult:
+def nelder_mead(objective: ExactObjective, budget: int, seed: int,
+                progress: Callable[..., None] | None = None) -> BaselineResult:
     """Minimise the exact J by bounded Nelder-Mead in log space from the job's start point.
 
     Parameters
@@ -82,6 +84,7 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int) -> BaselineRe
     budget : at most this many objective calls (scipy ``maxfev``); cache hits count against
         it but are not simulated, so ``evaluations <= budget``.
     seed : seeds the initial simplex.
+    progress : called as ``progress(task, evaluations, budget, info)`` after each call.
     """
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise InputError(f"baseline budget = {budget}: allowed range [1, inf) (integer)")
@@ -101,6 +104,9 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int) -> BaselineRe
             history[-1] = (done, best[0].cost)
         else:
             history.append((done, best[0].cost))
+        if progress is not None:
+            progress("baseline (Nelder-Mead) evaluations", done, budget,
+                     f"best exact J {best[0].cost:.4f}")
         # scipy's simplex arithmetic copes with inf; keep it a plain float.
         return float(evaluation.cost)
 
@@ -119,10 +125,11 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int) -> BaselineRe
     )
 
 
-def run_baseline(objective: ExactObjective) -> BaselineResult:
+def run_baseline(objective: ExactObjective,
+                 progress: Callable[..., None] | None = None) -> BaselineResult:
     """The job's baseline (method, budget = max_evaluations, seed) on ``objective``."""
     options = objective.job.baseline
     if options.method == "nelder-mead":
-        return nelder_mead(objective, options.max_evaluations, objective.job.seed)
+        return nelder_mead(objective, options.max_evaluations, objective.job.seed, progress)
     raise InputError(f"job.baseline.method: '{options.method}' is unknown")  # pragma: no cover
 

@@ -12,6 +12,12 @@ Hessian; its gradient is exact (forward sensitivities through the compiled rollo
 stage starting from the previous solution; after each stage the exact J is computed at the
 stage's solution, and the answer is the best by exact J (the start point included).
 
+Multi-start: optionally a seeded Sobol design in the log box is first scored on the exact J
+(:func:`screening_points`) and the continuation runs from the best points. Measured for
+ESO-SMC, whose smoothed loop never chatters where its gradients are finite: from the job's
+start the surrogate leads away from the exact optimum (exact J 1.17); from the best of 16
+screened points (1.044) the first stage reaches 1.022, below Nelder-Mead's 1.030.
+
 Measured (ADRC, 20 ms): the surrogate's gradients equal finite differences for valve widths
 down to ~0.3 x the typical |u|; narrower, the smoothed loop starts to chatter and its
 tangent dynamics blow up, so the default continuation stops there.
@@ -44,15 +50,35 @@ class Stage:
     status: str
     iterations: int
     wall_time_s: float
+    start: int = 0  # index of the multi-start the stage belongs to
+
+
+@dataclass(frozen=True)
+class Screened:
+    """One point of the screening design: its gains and exact J (inf: failed, see failure)."""
+
+    gains: dict
+    exact_cost: float
+    failure: str | None = None
 
 
 @dataclass
 class GradientResult:
-    """Outcome of the gradient-based tuning: best gains by exact J and the stage trace."""
+    """Outcome of the gradient-based tuning: best gains by exact J, screening, stage trace.
+
+    ``start`` is the job's start point; ``start_points`` are indices into [job start,
+    screening points...] of the continuations' starts; ``source`` names where the answer
+    came from.
+    """
 
     gains: dict
     exact_cost: float
+    source: str = "start point"
+    start: Screened | None = None
     stages: list[Stage] = field(default_factory=list)
+    screening: list[Screened] = field(default_factory=list)
+    screening_wall_time_s: float = 0.0
+    start_points: list[int] = field(default_factory=list)
     wall_time_s: float = 0.0
 
 
@@ -135,6 +161,9 @@ class SurrogateObjective:
         #: Surrogate rollouts allowed per stage (each costs seconds at the full horizon).
         self.budget = 10**9
         self.rollouts = 0
+        #: ``on_rollout(task, rollouts, budget, info)`` after each rollout (a progress bar).
+        self.on_rollout = None
+        self.task = "surrogate rollouts"
 
     def set_widths(self, valve_width: float) -> None:
         """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
@@ -182,31 +211,29 @@ class SurrogateObjective:
                     cost += ws * weight * getattr(m, key_m) / norm[sc][key_m]
                     grad += ws * weight * m.gradient[key_m] / norm[sc][key_m]
         self._cache[key] = (cost, grad)
+        if self.on_rollout is not None:
+            self.on_rollout(self.task, self.rollouts, self.budget, f"surrogate J {cost:.4f}")
         return cost, grad
 
 
-def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int = 30,
-                  progress=None, rollouts_per_stage: int | None = None) -> GradientResult:
-    """Continuation of IPOPT (L-BFGS) solves on the surrogate; best stage by exact J.
+def screening_points(lower: np.ndarray, upper: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """``n`` points of a scrambled Sobol sequence (seeded) in the log box [lower, upper].
 
-    Parameters
-    ----------
-    exact : :class:`~pneumodel.tuning.objective.ExactObjective` of the job.
-    relative_widths : valve-smoothing widths per stage, relative to the thesis mean |u|.
-    max_iter : IPOPT iterations per stage.
-    rollouts_per_stage : surrogate rollouts per stage (default 3 x max_iter): line searches
-        can otherwise take many trial points in a rugged stage.
-    progress : called as ``progress(stage, width, surrogate_cost, exact_cost)``.
+    The first n points of a 2^m sequence, so that any n is allowed (scipy warns on a
+    non-power-of-2 ``random(n)``) and a larger n extends a smaller one.
     """
-    start = time.perf_counter()
-    job = exact.job
-    sur = SurrogateObjective(exact)
-    sur.budget = rollouts_per_stage or 3 * max_iter
-    z = np.array(exact.z_start, dtype=float)
-    lo = np.log([v.lo for v in job.variables])
-    hi = np.log([v.hi for v in job.variables])
-    best_eval = exact.evaluate(exact.gains_from_log(z))
-    result = GradientResult(gains=best_eval.gains, exact_cost=best_eval.cost)
+    from scipy.stats import qmc
+
+    m = max(0, int(np.ceil(np.log2(max(n, 1)))))
+    unit = qmc.Sobol(len(lower), scramble=True, seed=seed).random_base2(m)[:n]
+    return lower + unit * (upper - lower)
+
+
+def _continuation(exact, sur: SurrogateObjective, z: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, relative_widths, max_iter: int, start_index: int,
+                  progress) -> list[Stage]:
+    """The continuation stages from decision vector ``z``: one IPOPT solve per width."""
+    stages: list[Stage] = []
     for k, rel in enumerate(relative_widths):
         t0 = time.perf_counter()
         try:
@@ -214,13 +241,15 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
         except FloatingPointError as exc:
             # No normaliser at this width: the stage is skipped and recorded as such.
             ev = exact.evaluate(exact.gains_from_log(z))
-            result.stages.append(Stage(rel * sur.u_scale, float("nan"), ev.cost, ev.gains,
-                                       f"skipped: surrogate diverged at the thesis gains "
-                                       f"({exc})", 0, time.perf_counter() - t0))
+            stages.append(Stage(rel * sur.u_scale, float("nan"), ev.cost, ev.gains,
+                                f"skipped: surrogate diverged at the thesis gains ({exc})", 0,
+                                time.perf_counter() - t0, start_index))
             continue
-        cb = _Cost(f"surrogate_cost_{k}", sur.value_and_gradient, len(z))
+        sur.task = (f"start {start_index + 1} stage {k + 1}/{len(relative_widths)} "
+                    f"(valve width {sur.widths[0]:.3g} kg/s) rollouts")
+        cb = _Cost(f"surrogate_cost_{start_index}_{k}", sur.value_and_gradient, len(z))
         x = ca.MX.sym("z", len(z))
-        solver = ca.nlpsol(f"tune_{k}", "ipopt", {"x": x, "f": cb(x)}, {
+        solver = ca.nlpsol(f"tune_{start_index}_{k}", "ipopt", {"x": x, "f": cb(x)}, {
             "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter,
             # J is O(1) and gains matter to a few per cent: a loose tolerance saves surrogate
             # rollouts (seconds each at the full horizon).
@@ -239,11 +268,66 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
         stage = Stage(valve_width=sur.widths[0], surrogate_cost=float(sol["f"]),
                       exact_cost=ev.cost, gains=ev.gains, status=status,
                       iterations=int(stats["iter_count"]),
-                      wall_time_s=time.perf_counter() - t0)
-        result.stages.append(stage)
-        if ev.cost < result.exact_cost:
-            result.gains, result.exact_cost = ev.gains, ev.cost
+                      wall_time_s=time.perf_counter() - t0, start=start_index)
+        stages.append(stage)
         if progress is not None:
-            progress(k, stage.valve_width, stage.surrogate_cost, stage.exact_cost)
+            progress(start_index, k, stage.valve_width, stage.surrogate_cost, stage.exact_cost)
+    return stages
+
+
+def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int = 30,
+                  progress=None, rollouts_per_stage: int | None = None,
+                  screening: int = 0, starts: int = 1, on_rollout=None) -> GradientResult:
+    """Continuation of IPOPT (L-BFGS) solves on the surrogate; best by exact J.
+
+    Parameters
+    ----------
+    exact : :class:`~pneumodel.tuning.objective.ExactObjective` of the job.
+    relative_widths : valve-smoothing widths per stage, relative to the thesis mean |u|.
+    max_iter : IPOPT iterations per stage.
+    rollouts_per_stage : surrogate rollouts per stage (default 3 x max_iter): line searches
+        can otherwise take many trial points in a rugged stage.
+    screening : exact evaluations of a seeded Sobol design in the log box before the
+        continuation (0: none). The job's start point and these are ranked by exact J.
+    starts : continuations run from the ``starts`` best of the ranked points (multi-start).
+    progress : called as ``progress(start, stage, width, surrogate_cost, exact_cost)``.
+    on_rollout : called as ``on_rollout(task, rollouts, budget, info)`` after each surrogate
+        rollout (the stage's IPOPT function evaluations).
+
+    Returns
+    -------
+    The best point by exact J among the start point, the screened points and every stage's
+    solution; ``source`` says which.
+    """
+    start = time.perf_counter()
+    job = exact.job
+    sur = SurrogateObjective(exact)
+    sur.budget = rollouts_per_stage or 3 * max_iter
+    sur.on_rollout = on_rollout
+    lo = np.log([v.lo for v in job.variables])
+    hi = np.log([v.hi for v in job.variables])
+    candidates = [np.array(exact.z_start, dtype=float)]
+    if screening > 0:
+        candidates += list(screening_points(lo, hi, screening, job.seed))
+    evaluations = exact.evaluate_many([exact.gains_from_log(z) for z in candidates])
+    screened = [(ev.cost, i) for i, ev in enumerate(evaluations)]
+    # Stable ranking (ties by design index) so that the run is deterministic.
+    ranked = [i for cost, i in sorted(screened) if np.isfinite(cost)] or [0]
+    best = evaluations[ranked[0]]
+    result = GradientResult(gains=best.gains, exact_cost=best.cost,
+                            source="start point" if ranked[0] == 0 else
+                            f"screening point {ranked[0]}")
+    result.start = Screened(evaluations[0].gains, evaluations[0].cost, evaluations[0].failure)
+    result.screening = [Screened(ev.gains, ev.cost, ev.failure) for ev in evaluations[1:]]
+    result.screening_wall_time_s = time.perf_counter() - start
+    for j, i in enumerate(ranked[:max(starts, 1)]):
+        result.start_points.append(i)
+        stages = _continuation(exact, sur, candidates[i], lo, hi, relative_widths, max_iter,
+                               j, progress)
+        for k, stage in enumerate(stages):
+            if stage.exact_cost < result.exact_cost:
+                result.gains, result.exact_cost = stage.gains, stage.exact_cost
+                result.source = f"start {j}, stage {k}"
+        result.stages += stages
     result.wall_time_s = time.perf_counter() - start
     return result

@@ -209,21 +209,54 @@ class ExactObjective:
         A repeat of a gain set already evaluated (including the thesis gains) returns the
         stored :class:`Evaluation` without simulating.
         """
+        full = self._full(gains)
+        hit = self._cache.get(self._key(full))
+        if hit is not None:
+            self.cache_hits += 1
+            return hit
+        return self._store(full, self._simulate(full))
+
+    def evaluate_many(self, candidates: Sequence[Mapping[str, float | str]]) -> list[Evaluation]:
+        """:meth:`evaluate` for several gain sets, with all their scenarios in one pool batch.
+
+        Same results, cache and order as calling :meth:`evaluate` on each in turn (the
+        simulations are deterministic); in parallel the pool stays busy across gain sets
+        instead of idling at the end of each one (3 scenarios on 2 workers).
+        """
+        fulls = [self._full(g) for g in candidates]
+        todo: dict[tuple, dict[str, float | str]] = {}
+        for full in fulls:
+            key = self._key(full)
+            if key in self._cache or key in todo:
+                self.cache_hits += 1
+            else:
+                todo[key] = full
+        if self.jobs > 1 and len(todo) > 1:
+            c, ts, n = self.job.controller, self.job.sample_time, len(self.scenarios)
+            tasks = [(c, sc, dict(g), ts) for g in todo.values() for sc in self.scenarios.values()]
+            flat = list(self._executor().map(_run_task, tasks))
+            for i, full in enumerate(todo.values()):
+                self._store(full, self._collect(flat[i * n:(i + 1) * n]))
+        else:
+            for full in todo.values():
+                self._store(full, self._simulate(full))
+        return [self._cache[self._key(full)] for full in fulls]
+
+    def _full(self, gains: Mapping[str, float | str]) -> dict[str, float | str]:
+        """Every gain of the controller: ``gains``, then fixed, then thesis values."""
         unknown = [k for k in gains if k not in self._order]
         if unknown:
             raise InputError(f"gains: {', '.join(unknown)} not a gain of "
                              f"{self.job.controller}; allowed: {', '.join(self._order)}")
         full = {k: gains.get(k, self.base_gains[k]) for k in self._order}
-        full = {k: v if isinstance(v, str) else float(v) for k, v in full.items()}
-        key = self._key(full)
-        hit = self._cache.get(key)
-        if hit is not None:
-            self.cache_hits += 1
-            return hit
-        metrics, failure = self._simulate(full)
+        return {k: v if isinstance(v, str) else float(v) for k, v in full.items()}
+
+    def _store(self, full: dict[str, float | str],
+               simulated: tuple[dict[str, dict[str, Any]], str | None]) -> Evaluation:
+        metrics, failure = simulated
         cost = math.inf if failure is not None else self._cost(metrics)
         evaluation = Evaluation(full, cost, metrics, failure)
-        self._cache[key] = evaluation
+        self._cache[self._key(full)] = evaluation
         self.evaluations.append(evaluation)
         return evaluation
 
@@ -261,6 +294,12 @@ class ExactObjective:
                     break
         else:
             results = list(self._executor().map(_run_task, tasks))
+        return self._collect(results)
+
+    def _collect(
+        self, results: Sequence[tuple[dict[str, Any] | None, str | None]]
+    ) -> tuple[dict[str, dict[str, Any]], str | None]:
+        """Per-scenario results (job order) -> metrics up to the first failure, failure."""
         metrics: dict[str, dict[str, Any]] = {}
         for name, (m, failure) in zip(self.scenarios, results):
             if failure is not None:

@@ -11,6 +11,7 @@ import json
 import resource
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +32,32 @@ SOLVER_OPTIONS = {
                        "mean |u|",
     "max_iter": "IPOPT iterations per stage",
     "rollouts_per_stage": "surrogate rollouts per stage (default 3 x max_iter)",
+    "screening": "exact evaluations of a seeded Sobol design before the continuation "
+                 "(default 0)",
+    "starts": "continuations from the best screened points, the start point included "
+              "(default 1)",
 }
 
 
-def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int, int]:
-    """Validated (relative_widths, max_iter, rollouts_per_stage) from the job's [solver]."""
+@dataclass(frozen=True)
+class SolverOptions:
+    """The gradient stage's options, validated from the job's [solver] table."""
+
+    relative_widths: tuple[float, ...]
+    max_iter: int
+    rollouts_per_stage: int
+    screening: int = 0
+    starts: int = 1
+
+
+def _count(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise InputError(f"job.solver.{name} = {value}: allowed range [{low}, inf) (integer)")
+    return value
+
+
+def solver_options(job: TuningJob) -> SolverOptions:
+    """Validated options of the job's [solver] table (see :data:`SOLVER_OPTIONS`)."""
     opts = dict(job.solver)
     unknown = [k for k in opts if k not in SOLVER_OPTIONS]
     if unknown:
@@ -46,14 +68,15 @@ def solver_options(job: TuningJob) -> tuple[tuple[float, ...], int, int]:
             or not all(isinstance(w, int | float) and not isinstance(w, bool) and w > 0
                        for w in widths)):
         raise InputError("job.solver.relative_widths: a non-empty list of numbers > 0")
-    max_iter = opts.get("max_iter", 30)
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
-        raise InputError(f"job.solver.max_iter = {max_iter}: allowed range [1, inf) (integer)")
-    rollouts = opts.get("rollouts_per_stage", 3 * max_iter)
-    if isinstance(rollouts, bool) or not isinstance(rollouts, int) or rollouts < 1:
-        raise InputError(f"job.solver.rollouts_per_stage = {rollouts}: allowed range [1, inf) "
-                         "(integer)")
-    return tuple(float(w) for w in widths), max_iter, rollouts
+    max_iter = _count("max_iter", opts.get("max_iter", 30), 1)
+    rollouts = _count("rollouts_per_stage", opts.get("rollouts_per_stage", 3 * max_iter), 1)
+    screening = _count("screening", opts.get("screening", 0), 0)
+    starts = _count("starts", opts.get("starts", 1), 1)
+    if starts > screening + 1:
+        raise InputError(f"job.solver.starts = {starts}: allowed range [1, {screening + 1}] "
+                         f"(the start point and {screening} screening points)")
+    return SolverOptions(tuple(float(w) for w in widths), max_iter, rollouts, screening,
+                         starts)
 
 
 def _evaluation_doc(ev: Evaluation) -> dict[str, Any]:
@@ -68,9 +91,15 @@ def _peak_memory_mb() -> float:
     return max(own, kids) / 1024
 
 
-def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None) -> Path:
-    """Run the job; write ``out_dir/result.json`` (atomically) and return its path."""
-    widths, max_iter, rollouts = solver_options(job)
+def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None,
+         progress: Callable[..., None] | None = None) -> Path:
+    """Run the job; write ``out_dir/result.json`` (atomically) and return its path.
+
+    ``log(message)`` gets one line per phase and stage; ``progress(task, done, total, info)``
+    (a progress display) gets every surrogate rollout and every baseline evaluation.
+    """
+    opts = solver_options(job)
+    widths = opts.relative_widths
     log = log or (lambda msg: None)
     start = time.perf_counter()
     sim = load_preset().simulation
@@ -84,22 +113,41 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
         doc["thesis"] = _evaluation_doc(exact.thesis)
         log(f"thesis gains: exact J = {exact.thesis.cost:.4f}")
         try:
-            grad = tune_gradient(exact, widths, max_iter, rollouts_per_stage=rollouts,
-                                 progress=lambda k, w, js, je: log(
-                                     f"gradient stage {k + 1}/{len(widths)}: valve width "
-                                     f"{w:.3g} kg/s, surrogate J {js:.4f}, exact J {je:.4f}"))
+            if opts.screening:
+                log(f"screening: {opts.screening} Sobol points on exact J, continuations from "
+                    f"the best {opts.starts}")
+            grad = tune_gradient(exact, widths, opts.max_iter,
+                                 rollouts_per_stage=opts.rollouts_per_stage,
+                                 screening=opts.screening, starts=opts.starts,
+                                 on_rollout=progress,
+                                 progress=lambda i, k, w, js, je: log(
+                                     f"start {i + 1}/{opts.starts}, gradient stage "
+                                     f"{k + 1}/{len(widths)}: valve width {w:.3g} kg/s, "
+                                     f"surrogate J {js:.4f}, exact J {je:.4f}"))
             doc["tuned"] = _evaluation_doc(exact.evaluate(grad.gains))
-            doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s}
+            doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s,
+                               "source": grad.source, "start_points": grad.start_points,
+                               "start": {"gains": grad.start.gains,
+                                         "exact_cost": grad.start.exact_cost}}
+            doc["screening"] = {
+                "points": opts.screening, "design": "scrambled Sobol in log space, seed = job "
+                "seed", "wall_time_s": grad.screening_wall_time_s,
+                "best_exact_cost": min([p.exact_cost for p in grad.screening],
+                                       default=None),
+                "evaluations": [{"gains": p.gains, "exact_cost": p.exact_cost,
+                                 **({"failure": p.failure} if p.failure else {})}
+                                for p in grad.screening]}
             doc["surrogate_trace"] = [
-                {"valve_width_kg_s": s.valve_width, "surrogate_cost": s.surrogate_cost,
-                 "exact_cost": s.exact_cost, "gains": s.gains, "status": s.status,
-                 "iterations": s.iterations, "wall_time_s": s.wall_time_s}
+                {"start": s.start, "valve_width_kg_s": s.valve_width,
+                 "surrogate_cost": s.surrogate_cost, "exact_cost": s.exact_cost,
+                 "gains": s.gains, "status": s.status, "iterations": s.iterations,
+                 "wall_time_s": s.wall_time_s}
                 for s in grad.stages]
             doc["solver"] = {"name": "ipopt", "hessian": "limited-memory",
                              "status": [s.status for s in grad.stages],
                              "iterations": sum(s.iterations for s in grad.stages)}
             log(f"baseline: Nelder-Mead, budget {job.baseline.max_evaluations} evaluations")
-            base = run_baseline(exact)
+            base = run_baseline(exact, progress)
             doc["baseline"] = {"method": job.baseline.method, "gains": base.gains,
                                "exact_cost": base.exact_cost, "evaluations": base.evaluations,
                                "wall_time_s": base.wall_time_s, "message": base.message}

@@ -20,6 +20,8 @@ compiled chunked loop (``mapaccum`` -> C), so no trajectory is stored.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from functools import cache
 
@@ -196,9 +198,15 @@ class Surrogate:
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
         built = build(fn, model_fingerprint(spec.model_options()) + spec.tag())
-        self._fn = NativeCaller(built.function, built.path) if built.path else \
-            (lambda *a: [np.asarray(o) for o in built.function(*a)])
+        # One caller per scenario: a NativeCaller owns its work buffers, so the scenarios can
+        # run in threads at once (ctypes releases the GIL for the duration of the C call).
+        self._callers = [
+            NativeCaller(built.function, built.path) if built.path else
+            (lambda *a, f=built.function: [np.asarray(o) for o in f(*a)])
+            for _ in self.scenarios]
         self.backend = built.origin
+        self.threads = max(1, min(len(self.scenarios), os.cpu_count() or 1)) \
+            if built.path else 1
 
     def evaluate(self, z: np.ndarray, widths: tuple[float, float, float, float]
                  ) -> list[SurrogateMetrics]:
@@ -206,31 +214,38 @@ class Surrogate:
 
         ``widths`` = (valve [kg/s], error [m], total variation [-], effort [kg/s]).
         """
-        nz = len(self.spec.variables)
         z = np.asarray(z, dtype=float)
         q = np.asarray(widths, dtype=float)
-        out = []
-        for sc, (cfg, p, x0) in zip(self.scenarios, self._inputs):
-            ts = cfg.simulation.sample_time
-            n = int(round(sc.duration / ts))
-            Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(N_STATE * nz)])
-            for k0 in range(0, n, self.chunk):
-                t = (k0 + np.arange(self.chunk)) * ts
-                W = sample_inputs(sc, t)
-                if n - k0 < self.chunk:  # hold the tail: padded samples add nothing
-                    Y = self._tail(Y, W, p, z, q, n - k0)
-                    break
-                (Y,) = [np.asarray(v).ravel().copy() for v in self._fn(Y, W, p, z, q)]
-                if not np.all(np.isfinite(Y)):
-                    t_end = (k0 + self.chunk) * ts
-                    raise FloatingPointError(f"surrogate diverged before t = {t_end:g} s")
-            duration = n * ts
-            Sz = Y[N_STATE:].reshape(nz, N_STATE).T  # column-major vec -> N_STATE x nz
-            grad = {"iae_position_m_s": Sz[12], "switches_per_second": Sz[13] / (2 * duration),
-                    "control_effort": Sz[14]}
-            out.append(SurrogateMetrics(Y[12], Y[13] / (2 * duration), Y[14],
-                                        {k: v.copy() for k, v in grad.items()}))
-        return out
+        jobs = range(len(self.scenarios))
+        if self.threads == 1:
+            return [self._rollout(i, z, q) for i in jobs]
+        # Scenarios are independent rollouts: the result does not depend on the threads.
+        with ThreadPoolExecutor(max_workers=self.threads) as pool:
+            return list(pool.map(lambda i: self._rollout(i, z, q), jobs))
+
+    def _rollout(self, i: int, z: np.ndarray, q: np.ndarray) -> SurrogateMetrics:
+        """Surrogate metrics and gradients of scenario ``i`` (its own compiled caller)."""
+        nz = len(self.spec.variables)
+        sc, (cfg, p, x0), fn = self.scenarios[i], self._inputs[i], self._callers[i]
+        ts = cfg.simulation.sample_time
+        n = int(round(sc.duration / ts))
+        Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(N_STATE * nz)])
+        for k0 in range(0, n, self.chunk):
+            t = (k0 + np.arange(self.chunk)) * ts
+            W = sample_inputs(sc, t)
+            if n - k0 < self.chunk:  # hold the tail: padded samples add nothing
+                Y = self._tail(Y, W, p, z, q, n - k0)
+                break
+            (Y,) = [np.asarray(v).ravel().copy() for v in fn(Y, W, p, z, q)]
+            if not np.all(np.isfinite(Y)):
+                t_end = (k0 + self.chunk) * ts
+                raise FloatingPointError(f"surrogate diverged before t = {t_end:g} s")
+        duration = n * ts
+        Sz = Y[N_STATE:].reshape(nz, N_STATE).T  # column-major vec -> N_STATE x nz
+        grad = {"iae_position_m_s": Sz[12], "switches_per_second": Sz[13] / (2 * duration),
+                "control_effort": Sz[14]}
+        return SurrogateMetrics(Y[12], Y[13] / (2 * duration), Y[14],
+                                {k: v.copy() for k, v in grad.items()})
 
     def _tail(self, Y, W, p, z, q, n_left):
         """Run the last, partial chunk sample by sample through the VM step (rarely large)."""
