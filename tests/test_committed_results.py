@@ -52,7 +52,7 @@ def test_targets_on_the_exact_model(name):
     """Switching at most 1/10 of the thesis gains' at IAE <= 1.05x, and the gradient-tuned J
     within 5 % of the derivative-free baseline's."""
     doc, iae, sps = _ratios(name)
-    assert sps <= min(0.1, MEASURED_SWITCHING[name]) and iae <= 1.05
+    assert sps <= MEASURED_SWITCHING[name] <= 0.1 and iae <= 1.05
     assert doc["tuned"]["exact_cost"] <= 1.05 * doc["baseline"]["exact_cost"]
 
 

@@ -14,9 +14,10 @@ stage's solution, and the answer is the best by exact J (the start point include
 
 Multi-start: optionally a seeded Sobol design in the log box is first scored on the exact J
 (:func:`screening_points`) and the continuation runs from the best points. Measured for
-ESO-SMC, whose smoothed loop never chatters where its gradients are finite: from the job's
-start the surrogate leads away from the exact optimum (exact J 1.17); from the best of 16
-screened points (1.044) the first stage reaches 1.022, below Nelder-Mead's 1.030.
+ESO-SMC, whose smoothed loop does not chatter at 3 and 10 x the typical |u| (5-20 switches/s
+against the exact model's 1e3-4e5): from the job's start the surrogate leads away from the
+exact optimum (exact J 1.17); from the best of 16 screened points (1.044) the first stage
+reaches 1.022, below Nelder-Mead's 1.030.
 
 Measured (ADRC, 20 ms): the surrogate's gradients equal finite differences for valve widths
 down to ~0.3 x the typical |u|; narrower, the smoothed loop starts to chatter and its
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .objective import Evaluation
 from .surrogate import Surrogate, SurrogateSpec
 
 #: Surrogate cost reported where the surrogate diverges (J is ~1 per unit weight elsewhere).
@@ -53,20 +55,12 @@ class Stage:
     start: int = 0  # index of the multi-start the stage belongs to
 
 
-@dataclass(frozen=True)
-class Screened:
-    """One point of the screening design: its gains and exact J (inf: failed, see failure)."""
-
-    gains: dict
-    exact_cost: float
-    failure: str | None = None
-
-
 @dataclass
 class GradientResult:
     """Outcome of the gradient-based tuning: best gains by exact J, screening, stage trace.
 
-    ``start`` is the job's start point; ``start_points`` are indices into [job start,
+    ``start`` is the job's start point's evaluation, ``screening`` those of the design
+    points; ``start_points`` are indices into [job start,
     screening points...] of the continuations' starts; ``source`` names where the answer
     came from.
     """
@@ -74,9 +68,9 @@ class GradientResult:
     gains: dict
     exact_cost: float
     source: str = "start point"
-    start: Screened | None = None
+    start: Evaluation | None = None
     stages: list[Stage] = field(default_factory=list)
-    screening: list[Screened] = field(default_factory=list)
+    screening: list[Evaluation] = field(default_factory=list)
     screening_wall_time_s: float = 0.0
     start_points: list[int] = field(default_factory=list)
     wall_time_s: float = 0.0
@@ -304,8 +298,7 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
     sur = SurrogateObjective(exact)
     sur.budget = rollouts_per_stage or 3 * max_iter
     sur.on_rollout = on_rollout
-    lo = np.log([v.lo for v in job.variables])
-    hi = np.log([v.hi for v in job.variables])
+    lo, hi = exact.log_lower, exact.log_upper
     candidates = [np.array(exact.z_start, dtype=float)]
     if screening > 0:
         candidates += list(screening_points(lo, hi, screening, job.seed))
@@ -317,8 +310,7 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
     result = GradientResult(gains=best.gains, exact_cost=best.cost,
                             source="start point" if ranked[0] == 0 else
                             f"screening point {ranked[0]}")
-    result.start = Screened(evaluations[0].gains, evaluations[0].cost, evaluations[0].failure)
-    result.screening = [Screened(ev.gains, ev.cost, ev.failure) for ev in evaluations[1:]]
+    result.start, result.screening = evaluations[0], evaluations[1:]
     result.screening_wall_time_s = time.perf_counter() - start
     for j, i in enumerate(ranked[:max(starts, 1)]):
         result.start_points.append(i)

@@ -128,13 +128,12 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
             doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s,
                                "source": grad.source, "start_points": grad.start_points,
                                "start": {"gains": grad.start.gains,
-                                         "exact_cost": grad.start.exact_cost}}
+                                         "exact_cost": grad.start.cost}}
             doc["screening"] = {
                 "points": opts.screening, "design": "scrambled Sobol in log space, seed = job "
                 "seed", "wall_time_s": grad.screening_wall_time_s,
-                "best_exact_cost": min([p.exact_cost for p in grad.screening],
-                                       default=None),
-                "evaluations": [{"gains": p.gains, "exact_cost": p.exact_cost,
+                "best_exact_cost": min([p.cost for p in grad.screening], default=None),
+                "evaluations": [{"gains": p.gains, "exact_cost": p.cost,
                                  **({"failure": p.failure} if p.failure else {})}
                                 for p in grad.screening]}
             doc["surrogate_trace"] = [
