@@ -2,7 +2,9 @@
 
 Errors in the input print one line naming the field and its allowed range and exit with 2;
 a run that diverges or leaves physical bounds prints the time and state and exits with 1.
-Neither writes any output file.
+Neither writes any output file. ``--plugin FILE.py`` (repeatable, every command) loads a
+user's components before anything else is parsed, so their names and gains are known to the
+parser and the help texts.
 """
 
 from __future__ import annotations
@@ -13,10 +15,10 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
-from .parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
+from .parameters import ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
 
 
 class _Parser(argparse.ArgumentParser):
@@ -54,7 +56,85 @@ def _progress() -> Iterator[Callable[..., None] | None]:
         yield report
 
 
+def announce_compile(message: str):
+    """Say that a library is being compiled; in a terminal, a spinner while gcc runs.
+
+    Returns a context manager around the compilation (the build step enters it)."""
+    print(f"pneumodel: {message}", file=sys.stderr, flush=True)
+    if not _interactive():
+        return nullcontext()
+    from rich.console import Console
+
+    return Console(stderr=True).status("compiling …", spinner="dots")
+
+
+def _note(message: str) -> None:
+    print(f"pneumodel: note: {message}", file=sys.stderr)
+
+
+def _plugin_paths(argv: Sequence[str]) -> list[str]:
+    """The values of every ``--plugin`` option in ``argv`` (``--plugin F`` or ``--plugin=F``)."""
+    paths = []
+    for i, tok in enumerate(argv):
+        if tok == "--plugin" and i + 1 < len(argv):
+            paths.append(argv[i + 1])
+        elif tok.startswith("--plugin="):
+            paths.append(tok.split("=", 1)[1])
+    return paths
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--opt -1e-6`` -> ``--opt=-1e-6``: argparse would read a negative number in
+    exponent notation as an option and say "expected one argument" instead of letting the
+    validator name the field and its range."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok.startswith("--") and "=" not in tok and nxt is not None and nxt.startswith("-"):
+            try:
+                float(nxt)
+            except ValueError:
+                pass
+            else:
+                out.append(f"{tok}={nxt}")
+                i += 2
+                continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def _gain_help() -> str:
+    """Gain names per registered controller (and the driver's), with units."""
+    from .components import controllers, drivers
+
+    lines = []
+    for c in controllers().values():
+        names = ", ".join(f"{p.name} [{p.unit}]" for p in c.parameters)
+        lines.append(f"{c.name}: {names}")
+    for d in drivers().values():
+        names = ", ".join(f"{p.name} [{p.unit}]" for p in d.parameters)
+        lines.append(f"driver {d.name} (every controller): {names}")
+    return "; ".join(lines)
+
+
+def _param_help() -> str:
+    from dataclasses import fields
+
+    from .parameters import Parameters
+
+    return ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(Parameters))
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
+                   help="load components (controllers, valve drivers) from a file (repeatable)")
+
+
 def _build_parser() -> argparse.ArgumentParser:
+    from .components import controllers, drivers
     from .simulation.scenarios import SCENARIOS
 
     parser = _Parser(prog="pneumodel", description=__doc__.splitlines()[0])
@@ -65,43 +145,61 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--derivations-dir", type=Path, default=None,
                    help="folder with the NN_*.py derivation scripts (default: ./derivations)")
     d.add_argument("--no-build", action="store_true", help="skip building the compiled code")
+    _add_common(d)
 
-    s = sub.add_parser("simulate", help="simulate one controller in one scenario")
-    s.add_argument("--controller", required=True, choices=CONTROLLERS)
-    s.add_argument("--scenario", required=True, choices=tuple(SCENARIOS))
+    scen_help = f"a built-in scenario ({', '.join(SCENARIOS)}) or a scenario .toml file"
+    s = sub.add_parser("simulate", help="simulate one controller in one scenario",
+                       epilog=f"gains: {_gain_help()}.  parameters: {_param_help()}.")
+    s.add_argument("--controller", required=True, metavar="NAME",
+                   help=f"one of {', '.join(controllers())} or a plugin's")
+    s.add_argument("--scenario", required=True, metavar="NAME_OR_FILE", help=scen_help)
     s.add_argument("--out", type=Path, default=None,
                    help="output folder (default: runs/CONTROLLER-SCENARIO)")
     s.add_argument("--refine", type=int, default=1,
                    help="multiply the RK4 substeps per sample by K at fixed T_s (default 1)")
     s.add_argument("--sample-time", type=float, default=None, help="controller period T_s [s]")
-    s.add_argument("--substeps", type=int, default=None, help="RK4 plant steps per sample")
+    s.add_argument("--substeps", type=int, default=None,
+                   help="RK4 plant steps per sample (default: the preset's; with "
+                        "--sample-time, chosen from the stability bound)")
+    s.add_argument("--driver", default=None, metavar="NAME",
+                   help=f"valve driver: {', '.join(drivers())} (default: the preset's)")
     s.add_argument("--eso-input", choices=ESO_INPUTS, default=None,
                    help="what the ESO is fed: commanded u (thesis) or delivered valve flow")
     s.add_argument("--impedance-form", choices=IMPEDANCE_FORMS, default=None,
                    help="sign of F_L in the impedance target (27): printed (+F_L) or passive")
     s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a gain of the chosen controller (repeatable)")
+                   help="override a gain of the chosen controller or driver (repeatable)")
     s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a plant/impedance parameter, SI units (repeatable)")
-    s.add_argument("--preset", type=Path, default=None, help="preset TOML (default: thesis)")
+    s.add_argument("--preset", default=None, metavar="NAME_OR_FILE",
+                   help="preset name or TOML file, layered on its base (default: thesis)")
     s.add_argument("--vm", action="store_true", help="use the casadi VM instead of compiled C")
+    _add_common(s)
 
     t = sub.add_parser("tune", help="tune a controller's gains: gradient stage on the "
                        "surrogate + Nelder-Mead baseline, judged on the exact model")
     t.add_argument("job", type=Path, metavar="JOB.toml")
     t.add_argument("--out", type=Path, default=None,
                    help="output folder for result.json (default: runs/tune-JOBNAME)")
+    _add_common(t)
 
-    c = sub.add_parser("compare", help="thesis gains (and result files) x controllers x "
+    c = sub.add_parser("compare", help="preset gains (and result files) x controllers x "
                        "scenarios: table, report, figures")
     c.add_argument("results", nargs="*", type=Path, metavar="RESULT.json",
                    help="extra gain sets: tune result.json or simulate metrics.json files")
     c.add_argument("--out", type=Path, default=Path("runs") / "compare",
                    help="output folder (default: runs/compare)")
     c.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    c.add_argument("--preset", default=None, metavar="NAME_OR_FILE",
+                   help="preset name or TOML file (default: thesis)")
+    c.add_argument("--controllers", default=None, metavar="NAME,NAME,...",
+                   help="controllers to compare (default: every registered one)")
+    c.add_argument("--scenario", action="append", default=None, metavar="NAME_OR_FILE",
+                   help=f"{scen_help} (repeatable; default: the four built-ins)")
     c.add_argument("--sweep-times", default=None, metavar="S,S,...",
                    help="controller periods of the T_s sweep [s], comma separated "
                         "(default 0.5e-6,1e-6,2e-6,5e-6,1e-5,2e-5; 'none' to skip)")
+    _add_common(c)
     return parser
 
 
@@ -114,6 +212,7 @@ def _versions() -> str:
 def _cmd_derive(args: argparse.Namespace) -> int:
     from .codegen.compile import compiler
     from .codegen.functions import ModelOptions
+    from .components import controllers
     from .derive import (
         RECORD_NAME,
         find_derivations_dir,
@@ -146,9 +245,9 @@ def _cmd_derive(args: argparse.Namespace) -> int:
     sim = load_preset().simulation
     cc = compiler()
     print(f"compiler: {cc[1] if cc else 'none (casadi VM fallback)'}")
-    for controller in CONTROLLERS:
+    for controller in controllers():
         options = ModelOptions.from_settings(controller, sim)
-        result = build_loop(options)
+        result = build_loop(options, announce=announce_compile)
         where = {"cache": "from cache", "compiled": "compiled", "vm": "casadi VM (not compiled)"}
         print(f"  {options.tag():36s} {where[result.origin]:12s} {result.path or ''}")
     return 0
@@ -157,7 +256,7 @@ def _cmd_derive(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .parameters import load_preset
     from .report.outputs import write_run
-    from .simulation.runner import SimulationFailure, simulate
+    from .simulation.runner import SimulationFailure, prepare, simulate
 
     params = dict(parse_assignment("--param", a) for a in args.param)
     gains = dict(parse_assignment("--gain", a) for a in args.gain)
@@ -165,17 +264,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if isinstance(value, str):
             raise InputError(f"--param {name}: '{value}' is not a number")
     settings = {k: v for k, v in (("sample_time", args.sample_time), ("substeps", args.substeps),
-                                  ("eso_input", args.eso_input),
+                                  ("eso_input", args.eso_input), ("driver", args.driver),
                                   ("impedance_form", args.impedance_form)) if v is not None}
     preset = load_preset(args.preset)
-    out = args.out or Path("runs") / f"{args.controller}-{args.scenario}"
+    # Validate everything (and report choices) before any compilation or simulation.
+    sc, _, _, notes = prepare(args.controller, args.scenario, preset, params, gains, settings,
+                              args.refine)
+    for note in notes:
+        _note(note)
+    out = args.out or Path("runs") / f"{args.controller}-{sc.name}"
 
-    task = f"{args.controller} / {args.scenario}"
+    task = f"{args.controller} / {sc.name}"
     with _progress() as report:
         on_chunk = None if report is None else (lambda done, total: report(task, done, total))
         try:
-            result = simulate(args.controller, args.scenario, preset, params, gains, settings,
-                              refine=args.refine, compiled=not args.vm, progress=on_chunk)
+            result = simulate(args.controller, sc, preset, params, gains, settings,
+                              refine=args.refine, compiled=not args.vm, progress=on_chunk,
+                              announce=announce_compile)
         except SimulationFailure as exc:
             print(f"pneumodel: {exc}; no results written", file=sys.stderr)
             return 1
@@ -201,8 +306,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         path = tune(job, out, log, progress=report)
     doc = json.loads(path.read_text())
     state = "complete" if doc["complete"] else "INCOMPLETE (interrupted)"
-    print(f"wrote {path} ({state}): exact J thesis {doc['thesis']['exact_cost']:.4f}, "
-          f"tuned {doc['tuned']['exact_cost']:.4f}"
+    print(f"wrote {path} ({state}): exact J {doc['normaliser']} "
+          f"{doc['thesis']['exact_cost']:.4f}, tuned {doc['tuned']['exact_cost']:.4f}"
           + (f", baseline {doc['baseline']['exact_cost']:.4f}" if "baseline" in doc else ""))
     return 0 if doc["complete"] else 130
 
@@ -223,22 +328,39 @@ def _parse_times(text: str | None) -> tuple[float, ...] | None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from .report.compare import SWEEP_SAMPLE_TIMES, load_gain_set, thesis_gain_set
+    from .components import controllers
+    from .parameters import check_controller, load_preset
+    from .report.compare import SWEEP_SAMPLE_TIMES, load_gain_set, preset_gain_set
     from .report.comparison import write_comparison
     from .simulation.runner import SimulationFailure
+    from .simulation.scenarios import SCENARIOS, get_scenario
 
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs = {args.jobs}: allowed range [1, inf)")
     sweep = _parse_times(args.sweep_times)
-    gain_sets = [thesis_gain_set(), *(load_gain_set(p) for p in args.results)]
-    names = [g.name for g in gain_sets]
-    if len(set(names)) != len(names):
-        raise InputError(f"results: two gain sets share the name {names!r}; rename a file")
+    preset = load_preset(args.preset)
+    if args.controllers:
+        names = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+        for c in names:
+            check_controller(c)
+    else:
+        names = tuple(controllers())
+    scenarios = tuple(get_scenario(s) for s in (args.scenario or tuple(SCENARIOS)))
+    for sc in scenarios:
+        for note in sc.check(preset.parameters):
+            _note(f"scenario {sc.name}: {note}")
+    gain_sets = [preset_gain_set(preset, names),
+                 *(load_gain_set(p, preset) for p in args.results)]
+    labels = [g.name for g in gain_sets]
+    if len(set(labels)) != len(labels):
+        raise InputError(f"results: two gain sets share the name {labels!r}; rename a file")
     with _progress() as report:
         try:
             paths = write_comparison(
                 gain_sets, args.out, args.jobs, SWEEP_SAMPLE_TIMES if sweep is None else sweep,
                 report, command="pneumodel compare " + " ".join(map(str, args.results)),
+                preset=preset, controllers=names, scenarios=scenarios,
+                announce=announce_compile,
             )
         except SimulationFailure as exc:
             print(f"pneumodel: {exc}; report not written", file=sys.stderr)
@@ -257,9 +379,10 @@ def _print_summary(result, paths) -> None:
     table = Table(title=f"{result.controller} / {result.scenario.name}", show_header=True)
     table.add_column("metric")
     table.add_column("value", justify="right")
-    settle = ", ".join("—" if s is None else f"{s:.4f}" for s in m["settling_time_s"])
+    settle = ", ".join("—" if s is None else f"{s:.4f}" for s in m["settling_time_s"]) or "—"
+    w0, w1 = result.scenario.mean_error_window
     rows = [
-        ("mean position error 0.45–0.6 s [m]", f"{m['sse_position_m']:.3e}"),
+        (f"mean position error {w0:g}–{w1:g} s [m]", f"{m['sse_position_m']:.3e}"),
         ("IAE of x − x_d [m s]", f"{m['iae_position_m_s']:.4e}"),
         ("valve on-switches V1..V4", " ".join(str(e) for e in m["valve_excitations"])),
         ("switches per second [1/s]", f"{m['switches_per_second']:.4g}"),
@@ -278,6 +401,14 @@ def _print_summary(result, paths) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pneumodel`` console script; returns the exit code."""
+    from .components import load_plugins
+
+    argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
+    try:
+        load_plugins(_plugin_paths(argv))  # before the parser: it lists their names
+    except InputError as exc:
+        print(f"pneumodel: error: {exc}", file=sys.stderr)
+        return 2
     parser = _build_parser()
     args = parser.parse_args(argv)
     if args.version:

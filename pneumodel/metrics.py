@@ -11,10 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .codegen.functions import RECORD_NAMES
-
-_IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
-
 #: Window of the thesis's steady-state error (Figure 23) [s].
 SSE_WINDOW: tuple[float, float] = (0.45, 0.6)
 #: Settling band as a fraction of the step size (thesis: 0.0184 s for the nominal impedance).
@@ -34,12 +30,17 @@ class MetricsAccumulator:
     ----------
     sample_time : s. duration : s. x0 : initial position [m].
     reference_steps : (start time [s], x_d [m]) of each reference step.
+    error_window : (t0, t1) [s], window of the mean position error (thesis: 0.45-0.6 s).
+    record_names : names of the record rows (``Layout.record_names``).
     """
 
     sample_time: float
     duration: float
     x0: float
     reference_steps: tuple[tuple[float, float], ...]
+    error_window: tuple[float, float] = (0.45, 0.6)
+    record_names: tuple[str, ...] = ("x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1",
+                                     "u2", "mode1", "mode2")
     _iae: float = 0.0
     _effort: float = 0.0
     _sq_err: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -53,6 +54,7 @@ class MetricsAccumulator:
     _max_wall_force: float = 0.0
 
     def __post_init__(self) -> None:
+        self._idx = {n: i for i, n in enumerate(self.record_names)}
         n = len(self.reference_steps)
         self._last_outside = [None] * n
         self._ever_inside = [False] * n
@@ -62,28 +64,28 @@ class MetricsAccumulator:
         ts = self.sample_time
         n = records.shape[1]
         t = (k0 + np.arange(n)) * ts
-        x, xd = records[_IDX["x"]], records[_IDX["x_d"]]
+        x, xd = records[self._idx["x"]], records[self._idx["x_d"]]
         err = x - xd
         self._iae += float(np.sum(np.abs(err))) * ts
-        u_abs = np.abs(records[_IDX["u1"]]) + np.abs(records[_IDX["u2"]])
+        u_abs = np.abs(records[self._idx["u1"]]) + np.abs(records[self._idx["u2"]])
         self._effort += float(np.sum(u_abs)) * ts
         self._sq_err += [
-            float(np.sum((records[_IDX["p1"]] - records[_IDX["p1_d"]]) ** 2)),
-            float(np.sum((records[_IDX["p2"]] - records[_IDX["p2_d"]]) ** 2)),
+            float(np.sum((records[self._idx["p1"]] - records[self._idx["p1_d"]]) ** 2)),
+            float(np.sum((records[self._idx["p2"]] - records[self._idx["p2_d"]]) ** 2)),
         ]
         self._n += n
         # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
         half = ts / 2
-        win = (t >= SSE_WINDOW[0] - half) & (t < SSE_WINDOW[1] - half)
+        win = (t >= self.error_window[0] - half) & (t < self.error_window[1] - half)
         self._sse_sum += float(np.sum(err[win]))
         self._sse_n += int(np.count_nonzero(win))
 
-        valves = valve_states(records[_IDX["mode1"]], records[_IDX["mode2"]])
+        valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
         previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
         self._excitations += np.count_nonzero(valves & ~previous, axis=1)
         self._last_valves = valves[:, -1].copy()
 
-        f_l = records[_IDX["f_l"]]
+        f_l = records[self._idx["f_l"]]
         self._max_wall_force = max(self._max_wall_force, float(np.max(f_l, initial=0.0)))
 
         starts = [s for s, _ in self.reference_steps] + [np.inf]

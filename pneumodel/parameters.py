@@ -1,59 +1,52 @@
 """Physical parameters, controller gains and simulation settings as frozen, validated data.
 
-Presets are TOML files (``pneumodel/presets/thesis.toml``). Every value that enters a
-simulation passes through :func:`load_preset` or :meth:`Preset.with_overrides`, which are the
-one place that validates: a bad value raises :class:`InputError` whose message names the field
-and its allowed range.
+Presets are TOML files (``pneumodel/presets/thesis.toml``). A preset file may set any subset
+of values; the rest come from the preset named by its ``base`` key (default ``"thesis"``),
+recursively. Every value that enters a simulation passes through :func:`load_preset` or
+:meth:`Preset.with_overrides`, which are the one place that validates: a bad value raises
+:class:`InputError` whose message names the field and its allowed range. Gain names, units
+and ranges are read from the component declarations (:mod:`pneumodel.components`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-CONTROLLERS: tuple[str, ...] = ("adrc", "smc", "eso-smc")
+from .components.registry import controllers, drivers, get_controller, get_driver
+from .validation import NONNEGATIVE, POSITIVE, Bound, InputError, as_number, check_in
+
+__all__ = [
+    "InputError", "Bound", "Parameters", "Gains", "SimulationSettings", "Preset",
+    "load_preset", "build_preset", "parse_assignment", "check_controller", "gain_specs",
+    "controller_names", "ESO_INPUTS", "IMPEDANCE_FORMS", "MAX_SUBSTEPS",
+]
+
 ESO_INPUTS: tuple[str, ...] = ("commanded", "delivered")
 IMPEDANCE_FORMS: tuple[str, ...] = ("printed", "passive")
+#: Largest number of RK4 plant steps per controller sample (a loop in the generated code).
+MAX_SUBSTEPS = 1_000_000
+
+_number = as_number
+_check = check_in
 
 
-class InputError(ValueError):
-    """Bad user input: the message is one line naming the field and its allowed range."""
+def controller_names() -> tuple[str, ...]:
+    """Names of every registered controller (built-ins, plugins, entry points)."""
+    return tuple(controllers())
 
 
-@dataclass(frozen=True)
-class Bound:
-    """An interval of allowed values; ``None`` ends are unbounded."""
-
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def contains(self, value: float) -> bool:
-        if not math.isfinite(value):
-            return False
-        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
-            return False
-        if self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi):
-            return False
-        return True
-
-    def describe(self) -> str:
-        left = "(" if self.lo_open or self.lo is None else "["
-        right = ")" if self.hi_open or self.hi is None else "]"
-        lo = "-inf" if self.lo is None else f"{self.lo:g}"
-        hi = "inf" if self.hi is None else f"{self.hi:g}"
-        return f"{left}{lo}, {hi}{right}"
-
-
-POSITIVE = Bound(0.0, None, lo_open=True)
-NONNEGATIVE = Bound(0.0, None)
+def gain_specs(controller: str, driver: str = "relay") -> dict[str, Any]:
+    """Parameter name -> declared :class:`~pneumodel.components.Parameter` of ``controller``
+    and ``driver`` (the names ``--gain`` accepts)."""
+    out = {p.name: p for p in get_controller(controller).parameters}
+    out.update({p.name: p for p in get_driver(driver).parameters})
+    return out
 
 
 def _f(unit: str, doc: str, bound: Bound = POSITIVE) -> Any:
@@ -91,7 +84,11 @@ class Parameters:
 
 @dataclass(frozen=True)
 class Gains:
-    """Gains of one pressure controller. ``values`` maps gain name to value (SI)."""
+    """Gains of one loop: the controller's and the valve driver's parameters (SI).
+
+    ``values`` maps parameter name to value; ``b_hat``-like per-chamber parameters may hold a
+    named value (``"b_min"``).
+    """
 
     controller: str
     values: tuple[tuple[str, float | str], ...]
@@ -103,48 +100,62 @@ class Gains:
         return dict(self.values)
 
 
-# Gain names per controller, with units and allowed ranges. ``b_hat`` also accepts the string
-# "b_min" (per-chamber kRT/(A_i L), thesis (42)).
-GAIN_SPECS: dict[str, dict[str, tuple[str, Bound]]] = {
-    "adrc": {
-        "omega_c": ("rad/s", POSITIVE),
-        "omega_o": ("rad/s", POSITIVE),
-        "b_hat": ("Pa/kg", POSITIVE),
-        "valve_threshold": ("kg/s", NONNEGATIVE),
-    },
-    "smc": {
-        "eta": ("Pa/s", POSITIVE),
-        "phi": ("Pa", POSITIVE),
-        "valve_threshold": ("kg/s", NONNEGATIVE),
-    },
-    "eso-smc": {
-        "omega_o": ("rad/s", POSITIVE),
-        "p_esmc": ("1/s", NONNEGATIVE),
-        "eta": ("Pa/s", POSITIVE),
-        "b_hat": ("Pa/kg", POSITIVE),
-        "valve_threshold": ("kg/s", NONNEGATIVE),
-    },
-}
-
-
 @dataclass(frozen=True)
 class SimulationSettings:
-    """How the sampled-data closed loop is simulated."""
+    """How the sampled-data closed loop is simulated.
+
+    ``substeps`` None means: chosen from the stability bound of the model
+    (:func:`pneumodel.simulation.stability.resolve_substeps`).
+    """
 
     sample_time: float = _f("s", "controller period T_s", Bound(0.0, 1e-2, lo_open=True))
-    substeps: int = _f("-", "RK4 plant steps per controller sample", Bound(1, 256))
+    substeps: int | None = _f("-", "RK4 plant steps per controller sample (None: from the "
+                              "stability bound)", Bound(1, MAX_SUBSTEPS))
     eso_input: str = field(default="commanded", metadata={"choices": ESO_INPUTS})
     impedance_form: str = field(default="printed", metadata={"choices": IMPEDANCE_FORMS})
+    driver: str = field(default="relay", metadata={"doc": "valve driver (a component)"})
+
+
+class _GainTables(Mapping):
+    """Validated :class:`Gains` per controller, built on first access from the declarations
+    (defaults, then the preset's ``[gains.NAME]`` table); plugins registered later work too."""
+
+    def __init__(self, tables: Mapping[str, Mapping[str, Any]], driver: str) -> None:
+        self._tables = {k: dict(v) for k, v in tables.items()}
+        self._driver = driver
+        self._cache: dict[str, Gains] = {}
+
+    def __getitem__(self, controller: str) -> Gains:
+        if controller not in self._cache:
+            check_controller(controller)
+            self._cache[controller] = _validate_gains(
+                controller, self._driver, self._tables.get(controller, {}))
+        return self._cache[controller]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(controllers())
+
+    def __len__(self) -> int:
+        return len(controllers())
+
+    def tables(self) -> dict[str, dict[str, Any]]:
+        """The raw tables (what the preset files set), for layering."""
+        return {k: dict(v) for k, v in self._tables.items()}
 
 
 @dataclass(frozen=True)
 class Preset:
-    """A complete, validated configuration: parameters, gains of every controller, settings."""
+    """A validated configuration: parameters, gains of every controller, settings.
+
+    ``source`` names the preset (``"thesis"`` or a file); ``lineage`` lists the presets it is
+    layered from, base first.
+    """
 
     parameters: Parameters
-    gains: Mapping[str, Gains]
+    gains: _GainTables
     simulation: SimulationSettings
     source: str = "thesis"
+    lineage: tuple[str, ...] = ("thesis",)
 
     def with_overrides(
         self,
@@ -153,7 +164,11 @@ class Preset:
         gains: Mapping[str, float | str] | None = None,
         simulation: Mapping[str, Any] | None = None,
     ) -> Preset:
-        """Return a validated copy with parameter, gain and setting overrides applied."""
+        """Return a validated copy with parameter, gain and setting overrides applied.
+
+        Overriding ``sample_time`` without ``substeps`` lets the plant step be chosen again
+        (from the stability bound): substeps tuned for one T_s are wrong for another.
+        """
         check_controller(controller)
         p = self.parameters.as_dict()
         for name, value in (params or {}).items():
@@ -162,47 +177,36 @@ class Preset:
                     f"--param {name}: unknown parameter; allowed: {', '.join(p)}"
                 )
             p[name] = value
-        g = dict(self.gains)
+        s = dataclasses.asdict(self.simulation)
+        sim = dict(simulation or {})
+        for name in sim:
+            if name not in s:
+                raise InputError(f"simulation.{name}: unknown setting; allowed: {', '.join(s)}")
+        if "sample_time" in sim and "substeps" not in sim \
+                and sim["sample_time"] != self.simulation.sample_time:
+            sim["substeps"] = None
+        s.update(sim)
+        tables = self.gains.tables()
         if gains:
-            current = g[controller].as_dict()
-            for name, value in gains.items():
-                if name not in GAIN_SPECS[controller]:
-                    owners = [c for c, spec in GAIN_SPECS.items() if name in spec]
+            specs = gain_specs(controller, s["driver"])
+            for name in gains:
+                if name not in specs:
+                    owners = [c for c in controllers() if name in gain_specs(c, s["driver"])]
                     hint = f" (it belongs to {', '.join(owners)})" if owners else ""
                     raise InputError(
                         f"--gain {name}: not a gain of {controller}{hint}; allowed: "
-                        f"{', '.join(GAIN_SPECS[controller])}"
+                        f"{', '.join(specs)}"
                     )
-                current[name] = value
-            g[controller] = Gains(controller, tuple(current.items()))
-        s = dataclasses.asdict(self.simulation)
-        for name, value in (simulation or {}).items():
-            if name not in s:
-                raise InputError(f"simulation.{name}: unknown setting; allowed: {', '.join(s)}")
-            s[name] = value
-        return build_preset({"plant_impedance": p, "gains": g, "simulation": s}, self.source)
+            tables[controller] = {**tables.get(controller, {}), **gains}
+        out = build_preset({"plant_impedance": p, "gains": tables, "simulation": s},
+                           self.source, self.lineage)
+        out.gains[controller]  # validate the overridden gains now
+        return out
 
 
 def check_controller(controller: str) -> None:
-    """Raise :class:`InputError` unless ``controller`` is one of :data:`CONTROLLERS`."""
-    if controller not in CONTROLLERS:
-        allowed = ", ".join(CONTROLLERS)
-        raise InputError(f"controller: '{controller}' is unknown; allowed: {allowed}")
-
-
-def _number(where: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: '{value}' is not a number") from None
-    return float(value)
-
-
-def _check(where: str, value: float, bound: Bound, unit: str) -> None:
-    if not bound.contains(value):
-        u = "" if unit in ("-", "") else f" {unit}"
-        raise InputError(f"{where} = {value:g}: allowed range {bound.describe()}{u}")
+    """Raise :class:`InputError` unless ``controller`` is a registered controller."""
+    get_controller(controller)
 
 
 def _validate_parameters(raw: Mapping[str, Any]) -> Parameters:
@@ -222,40 +226,51 @@ def _validate_parameters(raw: Mapping[str, Any]) -> Parameters:
     # Cross-field constraints: each names the field that is out of its (dependent) range.
     if not p.p_supply > p.p_atm:
         raise InputError(f"p_supply = {p.p_supply:g}: allowed range (p_atm = {p.p_atm:g}, inf) Pa")
-    if not p.p_sum > p.p_atm:
-        raise InputError(f"p_sum = {p.p_sum:g}: allowed range (p_atm = {p.p_atm:g}, inf) Pa")
+    # P1D + P2D = P_sum with each desired pressure in [p_atm, p_supply] (the pressures that
+    # can exist in a chamber): outside [2 p_atm, 2 p_supply] (30) can never hold.
+    if not 2 * p.p_atm <= p.p_sum <= 2 * p.p_supply:
+        raise InputError(f"p_sum = {p.p_sum:g}: allowed range [2 p_atm = {2 * p.p_atm:g}, "
+                         f"2 p_supply = {2 * p.p_supply:g}] Pa")
     if not p.d_rod < p.d_piston:
         raise InputError(
             f"d_rod = {p.d_rod:g}: allowed range [0, d_piston = {p.d_piston:g}) m"
         )
-    if not 0.0 < p.x_obj < p.stroke:
-        raise InputError(f"x_obj = {p.x_obj:g}: allowed range (0, stroke = {p.stroke:g}) m")
     if not p.x_inact < p.stroke:
         raise InputError(f"x_inact = {p.x_inact:g}: allowed range (0, stroke = {p.stroke:g}) m")
     return p
 
 
-def _validate_gains(controller: str, raw: Mapping[str, Any]) -> Gains:
-    spec = GAIN_SPECS[controller]
-    missing = [n for n in spec if n not in raw]
-    if missing:
-        raise InputError(f"gains.{controller}: missing {', '.join(missing)}")
-    out: list[tuple[str, float | str]] = []
-    for name, (unit, bound) in spec.items():
-        value = raw[name]
-        if name == "b_hat" and value == "b_min":
-            out.append((name, "b_min"))
-            continue
-        v = _number(f"{controller}.{name}", value)
-        _check(f"{controller}.{name}", v, bound, unit)
-        out.append((name, v))
-    unknown = [n for n in raw if n not in spec]
+def _validate_gains(controller: str, driver: str, raw: Mapping[str, Any]) -> Gains:
+    """Declared defaults of ``controller`` and ``driver``, overlaid by ``raw``, validated."""
+    specs = gain_specs(controller, driver)
+    unknown = [n for n in raw if n not in specs]
     if unknown:
         raise InputError(
             f"gains.{controller}.{unknown[0]}: not a gain of {controller}; "
-            f"allowed: {', '.join(spec)}"
+            f"allowed: {', '.join(specs)}"
         )
+    out: list[tuple[str, float | str]] = []
+    for name, spec in specs.items():
+        value = raw.get(name, spec.default)
+        where = f"{controller}.{name}"
+        if isinstance(value, str) and value in spec.named:
+            out.append((name, value))
+            continue
+        if isinstance(value, str) and spec.named and not _is_number(value):
+            raise InputError(f"{where}: '{value}' is not a number or one of "
+                             f"{', '.join(spec.named)}")
+        v = _number(where, value)
+        _check(where, v, spec.bound, spec.unit)
+        out.append((name, v))
     return Gains(controller, tuple(out))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _validate_simulation(raw: Mapping[str, Any]) -> SimulationSettings:
@@ -265,53 +280,66 @@ def _validate_simulation(raw: Mapping[str, Any]) -> SimulationSettings:
         raise InputError(f"simulation.{unknown[0]}: unknown setting; allowed: {', '.join(known)}")
     ts = _number("sample_time", raw.get("sample_time", 1e-6))
     _check("sample_time", ts, known["sample_time"].metadata["bound"], "s")
-    sub_raw = raw.get("substeps", 4)
-    sub = _number("substeps", sub_raw)
-    if sub != int(sub):
-        raise InputError(f"substeps = {sub:g}: must be an integer in [1, 256]")
-    _check("substeps", sub, known["substeps"].metadata["bound"], "-")
-    settings = {"sample_time": ts, "substeps": int(sub)}
+    sub_raw = raw.get("substeps")
+    sub: int | None = None
+    if sub_raw is not None:
+        value = _number("substeps", sub_raw)
+        if value != int(value):
+            raise InputError(f"substeps = {value:g}: must be an integer in [1, {MAX_SUBSTEPS}]")
+        _check("substeps", value, known["substeps"].metadata["bound"], "-")
+        sub = int(value)
+    settings: dict[str, Any] = {"sample_time": ts, "substeps": sub}
     for name in ("eso_input", "impedance_form"):
         value = raw.get(name, known[name].default)
         choices = known[name].metadata["choices"]
         if value not in choices:
             raise InputError(f"{name}: '{value}' is unknown; allowed: {', '.join(choices)}")
         settings[name] = value
+    driver = raw.get("driver", known["driver"].default)
+    if not isinstance(driver, str) or driver not in drivers():
+        raise InputError(f"driver: '{driver}' is unknown; allowed: {', '.join(drivers())}")
+    settings["driver"] = driver
     return SimulationSettings(**settings)
 
 
-def build_preset(raw: Mapping[str, Any], source: str) -> Preset:
-    """Validate a raw mapping (as parsed from TOML) into a :class:`Preset`.
+def build_preset(raw: Mapping[str, Any], source: str,
+                 lineage: tuple[str, ...] = ("thesis",)) -> Preset:
+    """Validate a raw mapping (as parsed from TOML, layers merged) into a :class:`Preset`.
 
-    Everything is validated here, including gains that are already :class:`Gains` objects
-    (overrides arrive that way), so no value can bypass the checks.
+    Everything is validated here: the gain tables of every registered controller they name
+    (an unknown controller is an error), so no value can bypass the checks.
     """
     parameters = _validate_parameters(raw["plant_impedance"])
-    gains_raw = raw.get("gains", {})
-    extra = [c for c in gains_raw if c not in CONTROLLERS]
-    if extra:
-        raise InputError(f"gains.{extra[0]}: unknown controller; allowed: {', '.join(CONTROLLERS)}")
-    gains = {}
-    for controller in CONTROLLERS:
-        g = gains_raw.get(controller)
-        if g is None:
-            raise InputError(f"gains.{controller}: missing section")
-        gains[controller] = _validate_gains(controller, g.as_dict() if isinstance(g, Gains) else g)
-    return Preset(
-        parameters=parameters,
-        gains=gains,
-        simulation=_validate_simulation(raw.get("simulation", {})),
-        source=source,
-    )
+    simulation = _validate_simulation(raw.get("simulation", {}))
+    tables = {}
+    for c, g in raw.get("gains", {}).items():
+        if c not in controllers():
+            raise InputError(f"gains.{c}: unknown controller; allowed: "
+                             f"{', '.join(controllers())} (load it with --plugin first)")
+        tables[c] = g.as_dict() if isinstance(g, Gains) else dict(g)
+    gains = _GainTables(tables, simulation.driver)
+    for c in tables:
+        gains[c]  # validate now, not on first use
+    return Preset(parameters=parameters, gains=gains, simulation=simulation, source=source,
+                  lineage=lineage)
 
 
-def load_preset(path: str | Path | None = None) -> Preset:
-    """Load and validate a preset TOML file; ``None`` loads the built-in thesis preset."""
-    if path is None:
-        text = resources.files("pneumodel.presets").joinpath("thesis.toml").read_text()
-        source = "thesis"
+_PRESET_TABLES = ("plant", "impedance", "gains", "simulation")
+
+
+def _read_layer(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    """(parsed document, source name) of a preset given by built-in name or file path."""
+    text_name = str(name_or_path)
+    if isinstance(name_or_path, str) and not text_name.endswith(".toml"):
+        res = resources.files("pneumodel.presets").joinpath(f"{text_name}.toml")
+        if not res.is_file():
+            builtin = sorted(p.name[:-5] for p in resources.files("pneumodel.presets").iterdir()
+                             if p.name.endswith(".toml"))
+            raise InputError(f"--preset {text_name}: unknown preset; allowed: "
+                             f"{', '.join(builtin)} or a .toml file")
+        text, source = res.read_text(), text_name
     else:
-        path = Path(path)
+        path = Path(name_or_path)
         try:
             text = path.read_text()
         except OSError as exc:
@@ -321,29 +349,72 @@ def load_preset(path: str | Path | None = None) -> Preset:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"--preset {source}: malformed TOML ({exc})") from None
-    for section in ("plant", "impedance", "gains"):
-        if not isinstance(doc.get(section), dict):
-            raise InputError(f"--preset {source}: missing table [{section}]")
-    merged = {**doc["plant"], **doc["impedance"]}
-    overlap = set(doc["plant"]) & set(doc["impedance"])
+    unknown = [k for k in doc if k not in (*_PRESET_TABLES, "base", "description")]
+    if unknown:
+        raise InputError(f"--preset {source}: unknown key '{unknown[0]}'; allowed: base, "
+                         f"description, {', '.join(f'[{t}]' for t in _PRESET_TABLES)}")
+    for table in _PRESET_TABLES:
+        if table in doc and not isinstance(doc[table], dict):
+            raise InputError(f"--preset {source}: '{table}' must be a table [{table}]")
+    return doc, source
+
+
+def _merge(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, Mapping) else v
+    return out
+
+
+def load_preset(path: str | Path | None = None) -> Preset:
+    """Load and validate a preset: ``None`` or ``"thesis"`` for the built-in thesis preset,
+    a built-in name, or a TOML file layered on its ``base`` (default ``"thesis"``)."""
+    layers: list[tuple[dict[str, Any], str]] = []
+    current: str | Path = "thesis" if path is None else path
+    seen: set[str] = set()
+    while True:
+        doc, source = _read_layer(current)
+        key = source if isinstance(current, str) and not source.endswith(".toml") \
+            else str(Path(source).resolve())
+        if key in seen:
+            raise InputError(f"--preset {source}: 'base' makes a cycle")
+        seen.add(key)
+        layers.append((doc, source))
+        if source == "thesis":  # the root: complete, layered on nothing
+            break
+        base = doc.get("base", "thesis")
+        if not isinstance(base, str):
+            raise InputError(f"--preset {source}: base must be a preset name or file")
+        # A relative base file is found beside the file that names it.
+        if base.endswith(".toml") and not Path(base).is_absolute() and source.endswith(".toml"):
+            base = str(Path(source).parent / base)
+        current = base
+    merged: dict[str, Any] = {}
+    for doc, _ in reversed(layers):
+        merged = _merge(merged, {k: v for k, v in doc.items() if k in _PRESET_TABLES})
+    plant, impedance = merged.get("plant", {}), merged.get("impedance", {})
+    overlap = set(plant) & set(impedance)
     if overlap:
         raise InputError(f"{sorted(overlap)[0]}: given in both [plant] and [impedance]")
+    lineage = tuple(src for _, src in reversed(layers))
     return build_preset(
-        {"plant_impedance": merged, "gains": doc["gains"], "simulation": doc.get("simulation", {})},
-        source,
+        {"plant_impedance": {**plant, **impedance}, "gains": merged.get("gains", {}),
+         "simulation": merged.get("simulation", {})},
+        layers[0][1], lineage,
     )
 
 
 def parse_assignment(option: str, text: str) -> tuple[str, float | str]:
-    """Parse ``NAME=VALUE`` from the command line (``VALUE`` a number, or ``b_min``)."""
+    """Parse ``NAME=VALUE`` from the command line (``VALUE`` a number, or a named value such
+    as ``b_min``)."""
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep or not name:
         raise InputError(f"{option} {text!r}: expected NAME=VALUE")
     value = value.strip()
-    if value == "b_min":
-        return name, value
     try:
         return name, float(value)
     except ValueError:
+        if value.isidentifier():
+            return name, value  # a named value; the gain's declaration decides if it is one
         raise InputError(f"{option} {name}: '{value}' is not a number") from None

@@ -16,6 +16,8 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -97,7 +99,8 @@ def compile_shared(source: Path, target: Path) -> None:
     os.replace(tmp, target)
 
 
-def build(function: ca.Function, fingerprint: str, compiled: bool = True) -> BuildResult:
+def build(function: ca.Function, fingerprint: str, compiled: bool = True,
+          announce: Callable[[str], None] | None = None) -> BuildResult:
     """Load ``function`` compiled from the cache, compiling it on a miss.
 
     Parameters
@@ -105,6 +108,8 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True) -> Bui
     function : the casadi function to compile.
     fingerprint : hash of everything that determines its code (see ``model_fingerprint``).
     compiled : False returns the casadi VM function directly.
+    announce : called with "compiling NAME ..." before a compilation (not on a cache hit); it
+        may return a context manager that is held while the compiler runs.
     """
     if not compiled:
         return BuildResult(function, "vm")
@@ -112,8 +117,11 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True) -> Bui
     target = cache_dir() / f"{name}-{cache_key(name, fingerprint)}.so"
     if target.exists():
         return BuildResult(ca.external(name, str(target)), "cache", target)
+    # announce may return a context manager (a spinner) that stays open while gcc runs.
+    status = announce(f"compiling {name} (once; cached in {target.parent})") if announce else None
     try:
-        with tempfile.TemporaryDirectory(prefix="pneumodel-cg-") as tmp:
+        with status or nullcontext(), \
+                tempfile.TemporaryDirectory(prefix="pneumodel-cg-") as tmp:
             source = generate_c(function, Path(tmp))
             compile_shared(source, target)
     except CompilerUnavailable as exc:

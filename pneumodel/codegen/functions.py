@@ -1,16 +1,22 @@
 """casadi functions of the sampled-data closed loop, generated from the symbolic model.
 
 Sampled-data semantics (SPEC section 6): at each sample t_k = k T_s the controller reads
-x, v, p1, p2 and the load cell F_L, updates its ESO, computes u and the valve modes; the modes
-are held (zero-order hold) over [t_k, t_k + T_s) while the plant is integrated with ``substeps``
-classical Runge-Kutta (RK4) steps, each followed by the end-stop projection.
+x, v, p1, p2 and the load cell F_L, updates its state, computes u and the valve driver the
+valve modes; the modes are held (zero-order hold) over [t_k, t_k + T_s) while the plant is
+integrated with ``substeps`` classical Runge-Kutta (RK4) steps, each followed by the end-stop
+projection.
 
-Function signatures (column vectors, layouts in the module constants):
+The plant steps of one sample are a loop in the generated code (a ``mapaccum`` over the
+substeps) once there are more than :data:`UNROLL_MAX` of them, so compile time and memory do
+not grow with the number of substeps; up to that they are inlined (the loop costs a function
+call per substep).
 
-* ``plant_rhs(s[4], modes[2], leak[2], p[NP]) -> ds[4]``
-* ``controller(s[4], c[6], w[5], p[NP]) -> (c_next[6], rec_ctrl[12])``
-* ``step(X[10], w[5], p[NP]) -> (X_next[10], rec[16])`` with X = (s, c)
-* ``chunk_N(X0[10], W[5 x N], p[NP]) -> (X[10 x N], R[16 x N])`` by ``mapaccum``
+Function signatures (column vectors; NP, NX and NR from the :class:`Layout`):
+
+* ``plant_rhs(s[4], modes[2], inp[3], p[N_PLANT]) -> ds[4]`` with inp = (leak1, leak2, f_ext)
+* ``controller(s[4], c[NX-4], w[6], p[NP]) -> (c_next[NX-4], rec_ctrl[...])``
+* ``step(X[NX], w[6], p[NP]) -> (X_next[NX], rec[NR])`` with X = (s, c)
+* ``chunk_N(X0[NX], W[6 x N], p[NP]) -> (X_end[NX], R[NR x N])`` by ``mapaccum``
 """
 
 from __future__ import annotations
@@ -22,22 +28,24 @@ from functools import cache
 import casadi as ca
 import sympy as sp
 
+from ..components.registry import get_controller, get_driver
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
+from ..symbolic.layout import Layout
 from ..symbolic.plant import end_stop_projection, plant_rhs
 from ..symbolic.program import Program
 from .sympy_to_casadi import program_to_casadi, to_casadi
 
 #: Version of the numeric scheme (integrator, record layout); part of every cache key.
-SCHEME_VERSION = "rk4-zoh-1"
+SCHEME_VERSION = "rk4-zoh-2"
+#: Up to this many RK4 substeps per sample are inlined; more run as a loop in the C code.
+UNROLL_MAX = 4
 
-STATE_NAMES: tuple[str, ...] = tuple(s.name for s in S.PLANT_STATE + S.CONTROLLER_STATE)
 SAMPLE_INPUT_NAMES: tuple[str, ...] = tuple(s.name for s in S.SAMPLE_INPUT)
-RECORD_NAMES: tuple[str, ...] = (
-    "x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1", "u2", "mode1", "mode2",
-    "z1_1", "z2_1", "z1_2", "z2_2",
-)
-N_PARAM = len(S.PARAMETER_VECTOR)
+N_INPUT = len(S.SAMPLE_INPUT)
+#: Length of the plant part of every parameter vector (what plant_rhs reads).
+N_PLANT = len(S.PLANT_VECTOR)
+_LEAK = slice(3, 6)  # (leak1, leak2, f_ext) in the sample input: held over the sample
 
 
 @dataclass(frozen=True)
@@ -48,31 +56,48 @@ class ModelOptions:
     eso_input: str = "commanded"
     impedance_form: str = "printed"
     substeps: int = 4
+    driver: str = "relay"
 
     def tag(self) -> str:
-        return f"{self.controller}-{self.eso_input}-{self.impedance_form}-n{self.substeps}"
+        drv = "" if self.driver == "relay" else f"-{self.driver}"
+        return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}"
+                f"-n{self.substeps}")
+
+    @property
+    def layout(self) -> Layout:
+        return layout_of(self.controller, self.driver)
 
     @classmethod
     def from_settings(cls, controller: str, settings, substeps: int | None = None) -> ModelOptions:
         """Options of ``controller`` under simulation ``settings`` (a SimulationSettings);
         ``substeps`` overrides theirs."""
         n = settings.substeps if substeps is None else substeps
-        return cls(controller, settings.eso_input, settings.impedance_form, n)
+        return cls(controller, settings.eso_input, settings.impedance_form, n, settings.driver)
+
+
+def layout_of(controller: str, driver: str = "relay") -> Layout:
+    """The :class:`Layout` of a registered controller and driver (cached per declaration)."""
+    return _layout(get_controller(controller), get_driver(driver))
+
+
+@cache
+def _layout(controller, driver) -> Layout:
+    return Layout(controller, driver)
 
 
 class CasadiSymbols:
     """casadi SX counterparts of the sympy symbols, grouped as the function inputs."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout: Layout) -> None:
         self.s = ca.SX.sym("s", 4)
-        self.c = ca.SX.sym("c", 6)
-        self.w = ca.SX.sym("w", 5)
-        self.p = ca.SX.sym("p", N_PARAM)
+        self.c = ca.SX.sym("c", len(layout.component_state))
+        self.w = ca.SX.sym("w", N_INPUT)
+        self.p = ca.SX.sym("p", layout.n_param)
         self.modes = ca.SX.sym("modes", 2)
         self.mapping: dict[sp.Symbol, ca.SX] = {}
         for group, vec in (
-            (S.PLANT_STATE, self.s), (S.CONTROLLER_STATE, self.c), (S.SAMPLE_INPUT, self.w),
-            (S.PARAMETER_VECTOR, self.p), ((S.mode1, S.mode2), self.modes),
+            (S.PLANT_STATE, self.s), (layout.component_state, self.c), (S.SAMPLE_INPUT, self.w),
+            (layout.parameter_vector, self.p), ((S.mode1, S.mode2), self.modes),
         ):
             for i, sym in enumerate(group):
                 self.mapping[sym] = vec[i]
@@ -80,80 +105,122 @@ class CasadiSymbols:
 
 @cache
 def plant_rhs_function() -> ca.Function:
-    """Plant derivative with the valve modes and leak flows held."""
-    z = CasadiSymbols()
-    leak = ca.SX.sym("leak", 2)
-    z.mapping[S.leak1], z.mapping[S.leak2] = leak[0], leak[1]
+    """Plant derivative with the valve modes, leak flows and external force held."""
+    s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
+    inp, p = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT)
+    mapping = {sym: s[i] for i, sym in enumerate(S.PLANT_STATE)}
+    mapping.update({sym: p[i] for i, sym in enumerate(S.PLANT_VECTOR)})
+    mapping.update({S.mode1: modes[0], S.mode2: modes[1], S.leak1: inp[0], S.leak2: inp[1],
+                    S.f_ext: inp[2]})
     prog = Program()
-    exprs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog)
-    out = ca.vertcat(*program_to_casadi(prog, exprs, z.mapping))
-    return ca.Function(
-        "plant_rhs", [z.s, z.modes, leak, z.p], [out], ["s", "modes", "leak", "p"], ["ds"]
-    )
+    exprs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog, S.f_ext)
+    out = ca.vertcat(*program_to_casadi(prog, exprs, mapping))
+    return ca.Function("plant_rhs", [s, modes, inp, p], [out], ["s", "modes", "inp", "p"],
+                       ["ds"])
 
 
 @cache
 def end_stop_function() -> ca.Function:
-    z = CasadiSymbols()
-    xs, vs = to_casadi(end_stop_projection(S.x, S.v), z.mapping)
-    return ca.Function("end_stop", [z.s, z.p], [ca.vertcat(xs, vs, z.s[2], z.s[3])])
+    s, p = ca.SX.sym("s", 4), ca.SX.sym("p", N_PLANT)
+    mapping = {sym: s[i] for i, sym in enumerate(S.PLANT_STATE)}
+    mapping.update({sym: p[i] for i, sym in enumerate(S.PLANT_VECTOR)})
+    xs, vs = to_casadi(end_stop_projection(S.x, S.v), mapping)
+    return ca.Function("end_stop", [s, p], [ca.vertcat(xs, vs, s[2], s[3])])
 
 
 @cache
-def controller_function(controller: str, eso_input: str, impedance_form: str) -> ca.Function:
-    """One controller sample: next controller state and the recorded quantities."""
-    z = CasadiSymbols()
-    e = controller_sample(controller, eso_input, impedance_form)
+def controller_function(options: ModelOptions) -> ca.Function:
+    """One controller sample: next component state and the recorded quantities."""
+    layout = options.layout
+    z = CasadiSymbols(layout)
+    e = controller_sample(layout, options.eso_input, options.impedance_form)
     out = program_to_casadi(e.program, e.outputs(), z.mapping)
-    c_next = ca.vertcat(*out[:6])
-    rec = ca.vertcat(*out[6:])
+    nc = len(layout.component_state)
+    c_next = ca.vertcat(*out[:nc]) if nc else ca.SX(0, 1)
+    rec = ca.vertcat(*out[nc:])
     return ca.Function(
-        f"controller_{controller.replace('-', '_')}", [z.s, z.c, z.w, z.p], [c_next, rec],
-        ["s", "c", "w", "p"], ["c_next", "rec"],
+        f"controller_{options.controller.replace('-', '_')}", [z.s, z.c, z.w, z.p],
+        [c_next, rec], ["s", "c", "w", "p"], ["c_next", "rec"],
     )
 
 
-def rk4_substep(s: ca.SX, modes: ca.SX, leak: ca.SX, p: ca.SX, h: ca.SX) -> ca.SX:
-    """One classical RK4 step of the plant followed by the end-stop projection."""
+def rk4_substep(s, modes, inp, p, h):
+    """One classical RK4 step of the plant followed by the end-stop projection.
+
+    ``p`` may be the whole parameter vector: only its plant part is read."""
     f = plant_rhs_function()
-    k1 = f(s, modes, leak, p)
-    k2 = f(s + h / 2 * k1, modes, leak, p)
-    k3 = f(s + h / 2 * k2, modes, leak, p)
-    k4 = f(s + h * k3, modes, leak, p)
-    return end_stop_function()(s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), p)
+    pp = p[0:N_PLANT]
+    k1 = f(s, modes, inp, pp)
+    k2 = f(s + h / 2 * k1, modes, inp, pp)
+    k3 = f(s + h / 2 * k2, modes, inp, pp)
+    k4 = f(s + h * k3, modes, inp, pp)
+    return end_stop_function()(s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), pp)
+
+
+@cache
+def _substep_loop(substeps: int) -> ca.Function:
+    """``substeps`` RK4 steps as a loop: (s, modes, inp, p_plant, h) -> s after the loop."""
+    s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
+    inp, p, h = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT), ca.SX.sym("h")
+    one = ca.Function("rk4_substep", [s, modes, inp, p, h],
+                      [ca.cse(rk4_substep(s, modes, inp, p, h))])
+    loop = one.mapaccum("rk4_loop", substeps, [0], [0])
+    return loop
+
+
+def integrate_sample(s, modes, inp, p, t_s, substeps: int):
+    """The plant over one sample: ``substeps`` RK4 steps of T_s / substeps (inlined up to
+    :data:`UNROLL_MAX`, a loop in the generated code beyond)."""
+    h = t_s / substeps
+    if substeps <= UNROLL_MAX:
+        for _ in range(substeps):
+            s = rk4_substep(s, modes, inp, p, h)
+        return s
+    loop = _substep_loop(substeps)
+    rep = lambda v: ca.repmat(v, 1, substeps)  # noqa: E731 - broadcast the held inputs
+    out = loop(s, rep(modes), rep(inp), rep(p[0:N_PLANT]), rep(h))
+    return out[:, -1]
 
 
 @cache
 def step_function(options: ModelOptions) -> ca.Function:
     """One controller sample followed by ``substeps`` RK4 plant steps over T_s."""
-    X = ca.SX.sym("X", 10)
-    w = ca.SX.sym("w", 5)
-    p = ca.SX.sym("p", N_PARAM)
-    s, c = X[0:4], X[4:10]
-    ctrl = controller_function(options.controller, options.eso_input, options.impedance_form)
-    c_next, rec_ctrl = ctrl(s, c, w, p)
+    layout = options.layout
+    nx = layout.n_state
+    X = ca.SX.sym("X", nx)
+    w = ca.SX.sym("w", N_INPUT)
+    p = ca.SX.sym("p", layout.n_param)
+    s, c = X[0:4], X[4:nx]
+    c_next, rec_ctrl = controller_function(options)(s, c, w, p)
     modes = rec_ctrl[5:7]
-    t_s = p[S.PARAMETER_VECTOR.index(S.T_s)]
-    h = t_s / options.substeps
-    s_next = s
-    for _ in range(options.substeps):
-        s_next = rk4_substep(s_next, modes, w[3:5], p, h)
-    rec = ca.vertcat(s, w[0], rec_ctrl[0:7], rec_ctrl[7:11])
-    assert rec.shape[0] == len(RECORD_NAMES)
-    # Inlining the controller and 4 x substeps plant evaluations repeats subexpressions of the
-    # parameters (and the ports of held valves); cse() shares them: same operations, same result.
-    X_next, rec = ca.cse([ca.vertcat(s_next, c_next), rec])
-    return ca.Function("step", [X, w, p], [X_next, rec], ["X", "w", "p"], ["X_next", "rec"])
+    t_s = p[layout.parameter_vector.index(S.T_s)]
+    if options.substeps <= UNROLL_MAX:
+        s_next = integrate_sample(s, modes, w[_LEAK], p, t_s, options.substeps)
+        sym_in = [X, w, p]
+        X_next, rec = ca.cse([ca.vertcat(s_next, c_next), ca.vertcat(s, w[0], rec_ctrl, c_next)])
+        # Inlining the controller and 4 x substeps plant evaluations repeats subexpressions of
+        # the parameters (and the ports of held valves); cse() shares them: same operations.
+        return ca.Function("step", sym_in, [X_next, rec], ["X", "w", "p"], ["X_next", "rec"])
+    # Many substeps: an MX function around the SX controller and the compiled substep loop.
+    Xm, wm, pm = ca.MX.sym("X", nx), ca.MX.sym("w", N_INPUT), ca.MX.sym("p", layout.n_param)
+    ctrl = ca.Function("ctrl_part", [X, w, p], [c_next, rec_ctrl])
+    c_n, r_c = ctrl(Xm, wm, pm)
+    s_next = integrate_sample(Xm[0:4], r_c[5:7], wm[_LEAK], pm,
+                              pm[layout.parameter_vector.index(S.T_s)], options.substeps)
+    rec = ca.vertcat(Xm[0:4], wm[0], r_c, c_n)
+    return ca.Function("step", [Xm, wm, pm], [ca.vertcat(s_next, c_n), rec],
+                       ["X", "w", "p"], ["X_next", "rec"])
 
 
 @cache
 def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     """``n`` chained samples; the parameter vector is broadcast to every sample."""
+    layout = options.layout
     step = step_function(options)
     acc = step.mapaccum(f"chunk_{options.tag().replace('-', '_')}_{n}", n, [0], [0])
-    X0 = ca.MX.sym("X0", 10)
-    W = ca.MX.sym("W", 5, n)
-    p = ca.MX.sym("p", N_PARAM)
+    X0 = ca.MX.sym("X0", layout.n_state)
+    W = ca.MX.sym("W", N_INPUT, n)
+    p = ca.MX.sym("p", layout.n_param)
     Xs, R = acc(X0, W, ca.repmat(p, 1, n))
     name = f"pneumodel_{options.tag().replace('-', '_')}_{n}"
     return ca.Function(name, [X0, W, p], [Xs[:, -1], R], ["X0", "W", "p"], ["X_end", "R"])
@@ -163,14 +230,20 @@ def chunk_function(options: ModelOptions, n: int) -> ca.Function:
 def model_fingerprint(options: ModelOptions) -> str:
     """SHA-256 of the symbolic model and the numeric scheme for ``options``.
 
-    Built from ``srepr`` of every exported sympy expression, the derived-constant definitions
-    and :data:`SCHEME_VERSION`, so any change to an equation changes the hash.
+    Built from ``srepr`` of every exported sympy expression (plant, the components' laws as
+    instantiated, their constants), the derived-constant definitions, the vector layout and
+    :data:`SCHEME_VERSION`, so any change to an equation or a declaration changes the hash.
     """
-    e = controller_sample(options.controller, options.eso_input, options.impedance_form)
+    layout = options.layout
+    e = controller_sample(layout, options.eso_input, options.impedance_form)
     plant = Program()
-    rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant)
-    parts = [SCHEME_VERSION, options.tag(), *plant.to_strings(), *e.program.to_strings()]
+    rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant, S.f_ext)
+    parts = [SCHEME_VERSION, options.tag(), *layout.fingerprint_parts(), *plant.to_strings(),
+             *e.program.to_strings()]
     parts += [sp.srepr(x) for x in (*rhs, *end_stop_projection(S.x, S.v), *e.outputs())]
     parts += [f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items()]
-    parts += [s.name for s in S.PARAMETER_VECTOR]
+    parts += [f"{k}={sp.srepr(v)}" for k, v in layout.constant_definitions().items()]
+    parts += [s.name for s in layout.parameter_vector]
+    parts += [f"{st.name}:{st.initial}" for st, _, _ in layout.controller_states
+              + layout.driver_states]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..parameters import CONTROLLERS, InputError, load_preset
-from ..simulation.scenarios import SCENARIOS
+from ..components.registry import controllers, load_plugins, plugin_paths
+from ..parameters import InputError, Preset, check_controller, load_preset
+from ..simulation.scenarios import SCENARIOS, Scenario
 
 #: Full-resolution windows kept for the valve-switching figures, per scenario [s].
 VALVE_WINDOWS: dict[str, tuple[float, float]] = {
@@ -73,14 +74,42 @@ class SweepPoint:
     failure: str | None = None
 
 
+def preset_gain_set(preset: Preset | None = None,
+                    names: Sequence[str] | None = None) -> GainSet:
+    """The preset's gains of ``names`` (default: every registered controller), called
+    ``thesis`` for the thesis preset (its Table II gains) and ``preset`` otherwise."""
+    preset = preset or load_preset()
+    names = tuple(controllers()) if names is None else tuple(names)
+    label = "thesis" if preset.source == "thesis" else "preset"
+    return GainSet(label, {c: preset.gains[c].as_dict() for c in names}, preset.source)
+
+
 def thesis_gain_set() -> GainSet:
     """The Table II gains of the built-in preset."""
-    preset = load_preset()
-    return GainSet("thesis", {c: preset.gains[c].as_dict() for c in CONTROLLERS}, "preset")
+    return preset_gain_set(load_preset())
 
 
-def load_gain_set(path: str | Path) -> GainSet:
-    """Read a gain set from a tune result.json or a simulate metrics.json."""
+def _recorded_preset(doc: dict) -> str | None:
+    """The preset a result file was made with: metrics.json settings.preset, result.json
+    job.preset."""
+    return (doc.get("settings") or {}).get("preset") or (doc.get("job") or {}).get("preset")
+
+
+def _same_preset(recorded: str, preset: Preset) -> bool:
+    if recorded == preset.source:
+        return True
+    try:
+        return Path(recorded).resolve() == Path(preset.source).resolve()
+    except OSError:
+        return False
+
+
+def load_gain_set(path: str | Path, preset: Preset | None = None) -> GainSet:
+    """Read a gain set from a tune result.json or a simulate metrics.json.
+
+    The file must have been made on ``preset`` (default: thesis): gains tuned for one plant
+    re-run on another would be a silent, meaningless comparison.
+    """
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -88,13 +117,22 @@ def load_gain_set(path: str | Path) -> GainSet:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    preset = preset or load_preset()
     controller = doc.get("controller")
-    if controller not in CONTROLLERS:
-        raise InputError(f"{path}: 'controller' must be one of {', '.join(CONTROLLERS)}")
-    gains = (doc.get("tuned") or {}).get("gains") or doc.get("gains")
+    if not isinstance(controller, str):
+        raise InputError(f"{path}: no 'controller' string")
+    try:
+        check_controller(controller)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    recorded = _recorded_preset(doc) or "thesis"
+    if not _same_preset(recorded, preset):
+        raise InputError(f"{path}: made on preset '{recorded}', not on '{preset.source}'; "
+                         f"compare it with --preset {recorded}")
+    gains = (doc.get("recommended") or doc.get("tuned") or {}).get("gains") or doc.get("gains")
     if not isinstance(gains, dict):
         raise InputError(f"{path}: no 'tuned.gains' or 'gains' object")
-    load_preset().with_overrides(controller, gains=gains)  # validates names and ranges
+    preset.with_overrides(controller, gains=gains)  # validates names and ranges
     return GainSet(path.stem, {controller: dict(gains)}, str(path))
 
 
@@ -104,21 +142,27 @@ class Job:
 
     gain_set: str
     controller: str
-    scenario: str
+    scenario: Scenario
     gains: dict
     settings: dict = field(default_factory=dict)
+    preset: Preset | None = None  # None: thesis
 
 
 def jobs_for(
-    gain_sets: Sequence[GainSet], scenarios: Sequence[str] = tuple(SCENARIOS)
+    gain_sets: Sequence[GainSet], scenarios: Sequence[str | Scenario] = tuple(SCENARIOS),
+    preset: Preset | None = None, names: Sequence[str] | None = None,
 ) -> list[Job]:
     """Every (gain set, controller it has, scenario), in a fixed order."""
+    from ..simulation.scenarios import get_scenario
+
+    names = tuple(controllers()) if names is None else tuple(names)
+    scs = [get_scenario(s) for s in scenarios]
     return [
-        Job(g.name, c, s, g.gains[c])
+        Job(g.name, c, s, g.gains[c], preset=preset)
         for g in gain_sets
-        for c in CONTROLLERS
+        for c in names
         if c in g.gains
-        for s in scenarios
+        for s in scs
     ]
 
 
@@ -127,18 +171,20 @@ def run_job(job: Job) -> RunSummary:
     from ..simulation.runner import SimulationFailure, simulate
 
     try:
-        r = simulate(job.controller, job.scenario, gains=job.gains, settings=job.settings,
-                     window=VALVE_WINDOWS.get(job.scenario))
+        r = simulate(job.controller, job.scenario, job.preset, gains=job.gains,
+                     settings=job.settings, window=VALVE_WINDOWS.get(job.scenario.name))
     except SimulationFailure as exc:
-        if job.gain_set == "thesis":
+        if job.gain_set == "thesis" and job.scenario.name in VALVE_WINDOWS \
+                and controllers()[job.controller].reference_results:
             raise  # the reproduction itself failed: nothing to report
-        # A tuned gain set may fail in a scenario it was not tuned for: a row, not an abort.
-        return RunSummary(job.gain_set, job.controller, job.scenario, dict(job.gains), {},
+        # A tuned gain set (or a controller beyond the thesis) may fail in a scenario: a row,
+        # not an abort.
+        return RunSummary(job.gain_set, job.controller, job.scenario.name, dict(job.gains), {},
                           float("nan"), 0, {}, "", {}, {}, {}, failure=str(exc))
     return RunSummary(
         gain_set=job.gain_set,
         controller=job.controller,
-        scenario=job.scenario,
+        scenario=job.scenario.name,
         gains=r.preset.gains[job.controller].as_dict(),
         metrics=r.metrics,
         sample_time=r.preset.simulation.sample_time,
@@ -152,19 +198,22 @@ def run_job(job: Job) -> RunSummary:
 
 
 def sweep_jobs(
-    controllers: Sequence[str] = CONTROLLERS, sample_times: Sequence[float] = SWEEP_SAMPLE_TIMES
+    names: Sequence[str] | None = None, sample_times: Sequence[float] = SWEEP_SAMPLE_TIMES,
+    preset: Preset | None = None,
 ) -> list[Job]:
-    """The T_s sweep: free scenario, thesis gains, plant step <= SWEEP_MAX_STEP."""
-    thesis = thesis_gain_set()
+    """The T_s sweep: free scenario, preset gains, plant step <= SWEEP_MAX_STEP."""
+    gains = preset_gain_set(preset, names)
+    free = SCENARIOS["free"]
     return [
         Job(
-            "thesis",
+            gains.name,
             c,
-            "free",
-            thesis.gains[c],
+            free,
+            gains.gains[c],
             {"sample_time": ts, "substeps": max(1, math.ceil(ts / SWEEP_MAX_STEP - 1e-9))},
+            preset,
         )
-        for c in controllers
+        for c in gains.gains
         for ts in sample_times
     ]
 
@@ -175,7 +224,8 @@ def run_sweep_job(job: Job) -> SweepPoint:
 
     ts, n = job.settings["sample_time"], job.settings["substeps"]
     try:
-        r = simulate(job.controller, "free", gains=job.gains, settings=job.settings)
+        r = simulate(job.controller, job.scenario, job.preset, gains=job.gains,
+                     settings=job.settings)
     except SimulationFailure as exc:
         return SweepPoint(job.controller, ts, n, None, None, str(exc))
     return SweepPoint(
@@ -183,16 +233,18 @@ def run_sweep_job(job: Job) -> SweepPoint:
     )
 
 
-def _prebuild(jobs: Sequence[Job]) -> None:
+def _prebuild(jobs: Sequence[Job], announce: Callable | None = None) -> None:
     """Compile every needed loop once in this process, so workers only load from the cache."""
     from ..codegen.functions import ModelOptions
-    from ..simulation.runner import build_loop
+    from ..simulation.runner import build_loop, prepare
 
-    sim = load_preset().simulation
-    options = {ModelOptions.from_settings(job.controller, sim, job.settings.get("substeps"))
-               for job in jobs}
+    options = set()
+    for job in jobs:
+        _, _, opt, _ = prepare(job.controller, job.scenario, job.preset, gains=job.gains,
+                               settings=job.settings)
+        options.add(opt)
     for opt in sorted(options, key=ModelOptions.tag):
-        build_loop(opt)
+        build_loop(opt, announce=announce)
 
 
 def run_parallel(
@@ -200,9 +252,12 @@ def run_parallel(
     jobs: Sequence[Job],
     n_jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    announce: Callable | None = None,
 ) -> list:
-    """``[fn(job) for job in jobs]`` on a process pool of ``n_jobs`` (default: cores)."""
-    _prebuild(jobs)
+    """``[fn(job) for job in jobs]`` on a process pool of ``n_jobs`` (default: cores).
+
+    Worker processes load the same plugin files as this process before their first job."""
+    _prebuild(jobs, announce)
     n_jobs = n_jobs or os.cpu_count() or 1
     if n_jobs < 1:
         raise InputError(f"--jobs = {n_jobs}: allowed range [1, inf)")
@@ -213,7 +268,8 @@ def run_parallel(
             if progress:
                 progress(i + 1, len(jobs))
         return results
-    with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+    with ProcessPoolExecutor(max_workers=n_jobs, initializer=load_plugins,
+                             initargs=(plugin_paths(),)) as pool:
         futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
         done = 0
         for future in as_completed(futures):

@@ -16,7 +16,7 @@ from .compare import (
 )
 from .markdown import render_report, write_report
 from .table import write_table
-from .thesis import evaluate_claims
+from .thesis import evaluate_claims, thesis_matrix
 from .tradeoff import tradeoff_figure
 
 
@@ -27,6 +27,10 @@ def write_comparison(
     sweep_times: Sequence[float] = SWEEP_SAMPLE_TIMES,
     progress: Callable[[str, int, int], None] | None = None,
     command: str = "pneumodel compare",
+    preset=None,
+    controllers: Sequence[str] | None = None,
+    scenarios: Sequence | None = None,
+    announce: Callable | None = None,
 ) -> dict[str, Path]:
     """Run every gain set x controller x scenario and the T_s sweep; write the report.
 
@@ -36,6 +40,9 @@ def write_comparison(
     out_dir : output folder (created). jobs : worker processes (default: cores).
     sweep_times : controller periods of the sweep [s] (empty: no sweep).
     progress : ``progress(stage, done, total)`` after each run.
+    preset : the plant and base gains (default: thesis). controllers : names to compare
+    (default: every registered one). scenarios : names, files or Scenarios (default: the four
+    built-ins). announce : called before a library is compiled.
 
     Returns
     -------
@@ -46,9 +53,14 @@ def write_comparison(
     def stage(name: str):
         return None if progress is None else (lambda d, t: progress(name, d, t))
 
-    runs = run_parallel(run_job, jobs_for(gain_sets), jobs, stage("runs"))
+    from ..simulation.scenarios import SCENARIOS
+
+    scenarios = tuple(SCENARIOS) if scenarios is None else tuple(scenarios)
+    runs = run_parallel(run_job, jobs_for(gain_sets, scenarios, preset, controllers), jobs,
+                        stage("runs"), announce)
     sweep = (
-        run_parallel(run_sweep_job, sweep_jobs(sample_times=sweep_times), jobs, stage("T_s sweep"))
+        run_parallel(run_sweep_job, sweep_jobs(controllers, sweep_times, preset), jobs,
+                     stage("T_s sweep"), announce)
         if sweep_times
         else []
     )
@@ -57,12 +69,12 @@ def write_comparison(
     write_table(runs, paths["table"])
     figures = (
         thesis_figures(runs, sweep, out_dir / "figures")
-        if any(g.name == "thesis" for g in gain_sets)
+        if thesis_matrix(runs)
         else {}
     )
     trade = tradeoff_figure(runs, out_dir / "figures" / "fig_tuning_tradeoff.png")
     if trade is not None:
         figures["fig_tuning_tradeoff"] = trade
-    claims = evaluate_claims(runs) if any(g.name == "thesis" for g in gain_sets) else []
+    claims = evaluate_claims(runs) if thesis_matrix(runs) else []
     write_report(render_report(runs, sweep, claims, figures, out_dir, command), paths["report"])
     return {**paths, **figures}

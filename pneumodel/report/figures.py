@@ -11,10 +11,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..simulation.runner import DUTY_BIN, SimulationResult  # noqa: E402
+from .labels import label  # noqa: E402
 
 #: Legends sit to the right of the axes, so that they never hide a trace.
 _OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
-CONTROLLER_LABELS = {"adrc": "ADRC", "smc": "SMC", "eso-smc": "ESO-based SMC"}
 STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9,
          "axes.titlesize": 10, "legend.fontsize": 8, "legend.framealpha": 0.9}
 
@@ -32,7 +32,7 @@ def run_figure(result: SimulationResult, path: Path) -> None:
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(5, 1, figsize=(10.5, 10.5), sharex=True, layout="constrained",
                                gridspec_kw={"height_ratios": [1.2, 1, 1.2, 1, 1]})
-        title = (f"{CONTROLLER_LABELS[result.controller]} — scenario '{result.scenario.name}' "
+        title = (f"{label(result.controller)} — scenario '{result.scenario.name}' "
                  f"(T_s = {result.preset.simulation.sample_time * 1e6:g} µs, "
                  f"RK4 × {result.info['substeps']} per sample)")
         fig.suptitle(title, fontsize=11)

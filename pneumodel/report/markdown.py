@@ -5,8 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..components.registry import controllers as _registered
 from ..io import atomic_write_text
 from .compare import RunSummary, SweepPoint
+from .labels import label
 from .outputs import versions
 from .thesis import (
     THESIS_CHAMBER1_EXCITATIONS,
@@ -15,8 +17,6 @@ from .thesis import (
     Claim,
     target_settling_times,
 )
-
-LABEL = {"adrc": "ADRC", "eso-smc": "ESO-SMC", "smc": "SMC"}
 
 #: Figure keys in report order with their captions (keys as written by thesis_figures).
 FIGURE_CAPTIONS: tuple[tuple[str, str], ...] = (
@@ -57,14 +57,14 @@ def _metrics_table(runs: list[RunSummary]) -> list[str]:
     for r in runs:
         m = r.metrics
         if r.failure is not None:
-            lines.append(f"| {r.gain_set} | {r.scenario} | {LABEL[r.controller]} | "
+            lines.append(f"| {r.gain_set} | {r.scenario} | {label(r.controller)} | "
                          f"failed: {_cell(r.failure)} |" + " |" * 8)
             continue
         th_sse = THESIS_SSE_M.get(r.controller) if r.scenario == "free" else None
         th_exc = THESIS_CHAMBER1_EXCITATIONS.get(r.scenario, {}).get(r.controller)
         settle = " / ".join(_fmt(s, ".4f") for s in m["settling_time_s"])
         lines.append(
-            f"| {r.gain_set} | {r.scenario} | {LABEL[r.controller]} | {m['sse_position_m']:.2e} | "
+            f"| {r.gain_set} | {r.scenario} | {label(r.controller)} | {m['sse_position_m']:.2e} | "
             f"{_fmt(th_sse, '.1e')} | {m['iae_position_m_s']:.4e} | {m['chamber1_excitations']} | "
             f"{_fmt(th_exc, 'd')} | {m['switches_per_second']:.4g} | {m['control_effort']:.3g} | "
             f"{m['rms_pressure_error_pa'][0] / 1e3:.1f} | {settle} |")
@@ -73,9 +73,9 @@ def _metrics_table(runs: list[RunSummary]) -> list[str]:
 
 def _sweep_table(sweep: list[SweepPoint]) -> list[str]:
     times = sorted({p.sample_time for p in sweep})
-    ctrls = [c for c in LABEL if any(p.controller == c for p in sweep)]
+    ctrls = [c for c in _registered() if any(p.controller == c for p in sweep)]
     lines = ["| T_s [µs] | plant steps per sample | "
-             + " | ".join(f"{LABEL[c]} switches/s (IAE [m s])" for c in ctrls) + " |",
+             + " | ".join(f"{label(c)} switches/s (IAE [m s])" for c in ctrls) + " |",
              "|---|---|" + "---|" * len(ctrls)]
     for ts in times:
         pts = {p.controller: p for p in sweep if p.sample_time == ts}
@@ -175,7 +175,7 @@ def _tuned_section(runs: list[RunSummary], figures: dict[str, Path], out_dir: Pa
              "|---|---|---|---|---|---|"]
     for r in others:
         if r.failure is not None:
-            lines.append(f"| {r.gain_set} | {LABEL[r.controller]} | {r.scenario} | — | "
+            lines.append(f"| {r.gain_set} | {label(r.controller)} | {r.scenario} | — | "
                          f"failed: {_cell(r.failure)} | |")
             continue
         b = base.get((r.controller, r.scenario))
@@ -184,7 +184,7 @@ def _tuned_section(runs: list[RunSummary], figures: dict[str, Path], out_dir: Pa
         iae = f"{r.metrics['iae_position_m_s'] / b['iae_position_m_s']:.3f}" if b else "—"
         sps = (f"{r.metrics['switches_per_second'] / b['switches_per_second']:.4f}"
                if b else "—")
-        lines.append(f"| {r.gain_set} | {LABEL[r.controller]} | {r.scenario} | {gains} | "
+        lines.append(f"| {r.gain_set} | {label(r.controller)} | {r.scenario} | {gains} | "
                      f"{iae} | {sps} |")
     lines.append("")
     if "fig_tuning_tradeoff" in figures:

@@ -16,10 +16,10 @@ from ..codegen.functions import SCHEME_VERSION
 from ..io import atomic_write_text
 from ..simulation.runner import SimulationResult
 
-#: Columns of trajectory.csv in order; ESO columns only for controllers with an ESO.
+#: Columns of trajectory.csv in order; the components' states (``NAME_1``, ``NAME_2`` per
+#: chamber, ``driver_NAME``) follow them, as declared.
 TRAJECTORY_COLUMNS = ("t", "x", "x_d", "v", "p1", "p2", "p1_d", "p2_d", "f_l", "u1", "u2",
                       "k1", "k2", "k3", "k4")
-ESO_COLUMNS = ("z1_1", "z2_1", "z1_2", "z2_2")
 
 
 def versions() -> dict[str, str]:
@@ -34,13 +34,16 @@ def metrics_document(result: SimulationResult) -> dict:
     sim = cfg.simulation
     doc = {
         "controller": result.controller,
+        "driver": sim.driver,
         "scenario": result.scenario.name,
+        "scenario_source": result.scenario.source,
         "gains": cfg.gains[result.controller].as_dict(),
         "parameters": cfg.parameters.as_dict(),
         "sample_time_s": sim.sample_time,
         "settings": {
             "integrator": "RK4 (classical), zero-order hold on valve modes over each sample",
             "substeps_per_sample": result.info["substeps"],
+            "substeps_chosen": result.info.get("substeps_chosen", "given"),
             "refine": result.refine,
             "eso_input": sim.eso_input,
             "eso_discretization": "exact ZOH current observer, poles at exp(-omega_o T_s)",
@@ -48,6 +51,7 @@ def metrics_document(result: SimulationResult) -> dict:
             "duration_s": result.scenario.duration,
             "samples": result.info["samples"],
             "preset": cfg.source,
+            "preset_lineage": list(cfg.lineage),
         },
     }
     doc.update(result.metrics)
@@ -55,6 +59,8 @@ def metrics_document(result: SimulationResult) -> dict:
     doc["model_hash"] = result.model_hash
     doc["scheme"] = SCHEME_VERSION
     doc["versions"] = versions()
+    if result.info.get("plugins"):
+        doc["plugins"] = list(result.info["plugins"])
     return doc
 
 
@@ -66,9 +72,9 @@ def trajectory_table(result: SimulationResult) -> tuple[list[str], np.ndarray]:
             "k1": (m1 > 0.5) * 1.0, "k2": (m1 < -0.5) * 1.0,
             "k3": (m2 > 0.5) * 1.0, "k4": (m2 < -0.5) * 1.0}
     names = list(TRAJECTORY_COLUMNS)
-    if result.controller in ("adrc", "eso-smc"):
-        cols.update({k: tr[k] for k in ESO_COLUMNS})
-        names += list(ESO_COLUMNS)
+    for name in result.info.get("component_states", ()):
+        cols[name] = tr[name]
+        names.append(name)
     return names, np.column_stack([cols[n] for n in names])
 
 

@@ -8,15 +8,20 @@ import numpy as np
 
 from ..metrics import target_settling_time
 from .compare import RunSummary
+from .labels import reference_result, thesis_controllers
 
-#: Mean position error on [0.45, 0.6) s, free motion [m] (Figure 23 text).
-THESIS_SSE_M = {"adrc": 4.2e-9, "eso-smc": 2.5e-8, "smc": -1.7e-7}
-#: Chamber-1 valve excitations (V1 + V2) per scenario (Figures 26, 32, 40 text).
+#: The thesis's published numbers are part of its controllers' declarations
+#: (``reference_results``: ``sse_free_m``, the mean position error on [0.45, 0.6) s of free
+#: motion [m], Figure 23 text; ``chamber1_excitations``, V1 + V2 per scenario, Figures 26, 32,
+#: 40 text). Chapter IV's claims are statements about these three named controllers, so this
+#: module (and only this one) refers to them by name.
+THESIS_SSE_M = {c: reference_result(c, "sse_free_m") for c in thesis_controllers()}
 THESIS_CHAMBER1_EXCITATIONS = {
-    "free": {"adrc": 833, "eso-smc": 910, "smc": 40_905},
-    "contact": {"adrc": 981, "eso-smc": 493, "smc": 21_593},
-    "leak": {"adrc": 2_379, "eso-smc": 2_712, "smc": 48_169},
+    s: {c: reference_result(c, "chamber1_excitations")[s] for c in thesis_controllers()}
+    for s in ("free", "contact", "leak")
 }
+#: The four scenarios of chapter IV.
+THESIS_SCENARIOS = ("free", "contact", "impedance-variation", "leak")
 #: Settling time of the target impedance [s]: nominal and varied parameters.
 THESIS_SETTLING_S = {"free": 0.0184, "impedance-variation": 0.0409}
 #: SMC's position error after the leak [m] ("approximately 0.01 mm").
@@ -59,10 +64,17 @@ def target_settling_times(parameters: dict) -> float:
     return target_settling_time(parameters["m_tilde"], parameters["b_tilde"], parameters["k_tilde"])
 
 
+def thesis_matrix(runs: list[RunSummary]) -> bool:
+    """Whether ``runs`` hold every thesis controller x thesis scenario at the thesis gains
+    (the claims and the thesis figure set need all of them)."""
+    have = {(r.controller, r.scenario) for r in runs if r.gain_set == "thesis" and not r.failure}
+    return all((c, s) in have for c in thesis_controllers() for s in THESIS_SCENARIOS)
+
+
 def evaluate_claims(runs: list[RunSummary]) -> list[Claim]:
     """Check each claim of chapter IV on the thesis-gain runs (one per controller x scenario)."""
     R = {(r.controller, r.scenario): r for r in runs if r.gain_set == "thesis"}
-    C = ("adrc", "eso-smc", "smc")
+    C = thesis_controllers()
     m = {k: r.metrics for k, r in R.items()}
     out: list[Claim] = []
 

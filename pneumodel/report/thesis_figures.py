@@ -23,14 +23,9 @@ from matplotlib.ticker import NullLocator  # noqa: E402
 from ..metrics import target_settling_time  # noqa: E402
 from ..simulation.runner import DUTY_BIN  # noqa: E402
 from .compare import VALVE_WINDOWS, RunSummary, SweepPoint  # noqa: E402
-from .figures import CONTROLLER_LABELS, STYLE  # noqa: E402
+from .figures import STYLE  # noqa: E402
+from .labels import color, label, line_style, reference_result, thesis_controllers  # noqa: E402,E501
 
-#: Order of the (a), (b), (c) subplots and the colour of each controller in shared axes.
-CONTROLLER_ORDER: tuple[str, ...] = ("adrc", "eso-smc", "smc")
-CONTROLLER_COLORS = {"adrc": "C0", "eso-smc": "C1", "smc": "C2"}
-#: Line styles in shared axes: the traces often coincide, so each stays visible under the next.
-CONTROLLER_LINES = {"adrc": {"lw": 3.2, "alpha": 0.55}, "eso-smc": {"lw": 1.5},
-                    "smc": {"lw": 1.4, "ls": (0, (2.5, 1.5))}}
 SCENARIO_TITLES = {
     "free": "free motion",
     "contact": "unexpected wall at $x_{obj}$ = 80 mm",
@@ -38,11 +33,7 @@ SCENARIO_TITLES = {
                            "$\\tilde B$ +124 %)",
     "leak": "−2 kg/s chamber-1 leak from t = 0.5 s",
 }
-#: Chamber-1 (V1 + V2) excitations of the thesis's free run over 0.6 s (section IV.B.4).
-THESIS_CHAMBER1_EXCITATIONS = {"adrc": 833, "eso-smc": 910, "smc": 40905}
 THESIS_DURATION = 0.6  # s
-#: Mean position error on [0.45, 0.6] s printed in the thesis (Figure 23 text) [m].
-THESIS_SSE = {"adrc": 4.2e-9, "eso-smc": 2.5e-8, "smc": -1.7e-7}
 LEAK_ONSET = 0.5  # s
 SETTLING_BAND = 0.10  # fraction of the step size (as in pneumodel.metrics)
 
@@ -56,6 +47,18 @@ FIGURE_KEYS: tuple[str, ...] = (
 )
 
 _RC = {**STYLE, "savefig.dpi": 150}
+
+
+def _estimators() -> tuple[str, ...]:
+    """Thesis controllers that declare a pressure estimate (an ESO's z1)."""
+    from ..components.registry import controllers
+
+    return tuple(c for c in thesis_controllers() if controllers()[c].pressure_estimate)
+
+
+def _line(controller: str) -> dict:
+    """Line properties of ``controller`` without its colour (given separately)."""
+    return {k: v for k, v in line_style(controller).items() if k != "color"}
 _OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
 Runs = Mapping[tuple[str, str], RunSummary]
 
@@ -70,7 +73,8 @@ def pneumatic_force(data: Mapping[str, np.ndarray], parameters: Mapping[str, flo
 def _select(runs: list[RunSummary], gain_set: str) -> dict[tuple[str, str], RunSummary]:
     """Runs of ``gain_set`` keyed by (controller, scenario); every needed pair must exist."""
     chosen = {(r.controller, r.scenario): r for r in runs if r.gain_set == gain_set}
-    missing = [(c, s) for c in CONTROLLER_ORDER for s in SCENARIO_TITLES if (c, s) not in chosen]
+    missing = [(c, s) for c in thesis_controllers() for s in SCENARIO_TITLES
+               if (c, s) not in chosen]
     if missing:
         raise ValueError(f"gain set '{gain_set}': no run for {missing}")
     return chosen
@@ -98,7 +102,7 @@ def _controller_grid(title: str, width_ratios: tuple[float, ...] = (1.0,),
 
 def _row_title(ax: Axes, row: int, controller: str, extra: str = "") -> None:
     """Subplot title '(a) ADRC' (+ ``extra``), left-aligned."""
-    text = f"({'abc'[row]}) {CONTROLLER_LABELS[controller]}" + (f" — {extra}" if extra else "")
+    text = f"({'abc'[row]}) {label(controller)}" + (f" — {extra}" if extra else "")
     ax.set_title(text, loc="left")
 
 
@@ -111,14 +115,14 @@ def _mark_leak(ax: Axes, scenario: str, label: bool = False) -> None:
 
 def _position_panel(ax: Axes, runs: Runs, scenario: str, t0: float, t1: float) -> None:
     """x_d and x of the three controllers [mm] on [t0, t1] s."""
-    ref = _span(runs[CONTROLLER_ORDER[0], scenario].trajectory, t0, t1)
+    ref = _span(runs[thesis_controllers()[0], scenario].trajectory, t0, t1)
     ax.plot(ref["t"], ref["x_d"] * 1e3, "k--", lw=1.0, label="reference $x_d$", zorder=5)
-    for c in CONTROLLER_ORDER:
+    for c in thesis_controllers():
         tr = _span(runs[c, scenario].trajectory, t0, t1)
-        ax.plot(tr["t"], tr["x"] * 1e3, color=CONTROLLER_COLORS[c], **CONTROLLER_LINES[c],
-                label=f"$x$, {CONTROLLER_LABELS[c]}")
+        ax.plot(tr["t"], tr["x"] * 1e3, color=color(c), **_line(c),
+                label=f"$x$, {label(c)}")
     if scenario == "contact":
-        x_obj = runs[CONTROLLER_ORDER[0], scenario].parameters["x_obj"]
+        x_obj = runs[thesis_controllers()[0], scenario].parameters["x_obj"]
         ax.axhline(x_obj * 1e3, color="C3", lw=0.9, ls=":", label="wall $x_{obj}$")
     ax.set_ylabel("position $x$ [mm]")
     ax.set_xlim(t0, t1)
@@ -130,24 +134,24 @@ def _settling_band(ax: Axes, runs: Runs, scenario: str, step: int) -> None:
     Circles: each controller (metrics ``settling_time_s``); dotted line: the target impedance
     alone (perfect force tracking).
     """
-    tr = runs[CONTROLLER_ORDER[0], scenario].trajectory
+    tr = runs[thesis_controllers()[0], scenario].trajectory
     t_step = [0.0, 0.2, 0.4][step]
     before = tr["x"][0] if step == 0 else tr["x_d"][np.searchsorted(tr["t"], t_step) - 1]
     target = tr["x_d"][np.searchsorted(tr["t"], t_step)]
     band = SETTLING_BAND * abs(target - before)
     ax.axhspan((target - band) * 1e3, (target + band) * 1e3, color="0.5", alpha=0.15,
                label="±10 % settling band")
-    p = runs[CONTROLLER_ORDER[0], scenario].parameters
+    p = runs[thesis_controllers()[0], scenario].parameters
     ideal = target_settling_time(p["m_tilde"], p["b_tilde"], p["k_tilde"])
     ax.axvline(t_step + ideal, color="0.3", lw=0.9, ls=":",
                label=f"target impedance settles: {ideal * 1e3:.1f} ms")
-    for c, size in zip(CONTROLLER_ORDER, (12, 8, 4)):
+    for c, size in zip(thesis_controllers(), (12, 8, 4)):
         ts = runs[c, scenario].metrics["settling_time_s"][step]
         if ts is not None:
             k = min(int(np.searchsorted(tr["t"], t_step + ts)), len(tr["t"]) - 1)
             ax.plot(tr["t"][k], runs[c, scenario].trajectory["x"][k] * 1e3, "o", ms=size,
-                    mfc="none", mew=1.5, color=CONTROLLER_COLORS[c], zorder=6,
-                    label=f"settled, {CONTROLLER_LABELS[c]}: {ts * 1e3:.1f} ms")
+                    mfc="none", mew=1.5, color=color(c), zorder=6,
+                    label=f"settled, {label(c)}: {ts * 1e3:.1f} ms")
 
 
 def _position_fig(runs: Runs, scenario: str, zoom: tuple[float, float], step: int | None,
@@ -158,7 +162,7 @@ def _position_fig(runs: Runs, scenario: str, zoom: tuple[float, float], step: in
     """
     fig, ax = plt.subplots(2, 1, figsize=(10.0, 6.8), layout="constrained")
     fig.suptitle(f"Piston position — {SCENARIO_TITLES[scenario]}", fontsize=11)
-    end = runs[CONTROLLER_ORDER[0], scenario].trajectory["t"][-1]
+    end = runs[thesis_controllers()[0], scenario].trajectory["t"][-1]
     _position_panel(ax[0], runs, scenario, 0.0, end)
     ax[0].axvspan(*zoom, color="0.85", alpha=0.5, label="zoom shown in (b)")
     ax[0].set_title("(a) whole run", loc="left")
@@ -178,11 +182,12 @@ def _error_panel(ax: Axes, run: RunSummary, t0: float, t1: float, label: str,
                  shared: bool) -> None:
     """x - x_d [µm] on [t0, t1] s; alone in its axes (not ``shared``) with the mean error."""
     tr = _span(run.trajectory, t0, t1)
-    style = CONTROLLER_LINES[run.controller] if shared else {"lw": 1.0}
-    ax.plot(tr["t"], (tr["x"] - tr["x_d"]) * 1e6, color=CONTROLLER_COLORS[run.controller],
+    style = _line(run.controller) if shared else {"lw": 1.0}
+    ax.plot(tr["t"], (tr["x"] - tr["x_d"]) * 1e6, color=color(run.controller),
             label=label, **style)
     if not shared:
-        sse, thesis = run.metrics["sse_position_m"] * 1e6, THESIS_SSE[run.controller] * 1e6
+        sse = run.metrics["sse_position_m"] * 1e6
+        thesis = reference_result(run.controller, "sse_free_m") * 1e6
         ax.axhline(sse, color="k", lw=1.0, ls="--",
                    label=f"mean {sse:.2f} µm\n(thesis: {thesis:.2g} µm)")
     ax.set_xlim(t0, t1)
@@ -192,7 +197,7 @@ def _sse_fig(runs: Runs) -> Figure:
     """Figure 23: position error on the SSE window, one subplot per controller."""
     fig, axes = _controller_grid("Steady-state position error $x - x_d$ on 0.45–0.6 s "
                                  "($x_d$ = 30 mm) — free motion")
-    for i, c in enumerate(CONTROLLER_ORDER):
+    for i, c in enumerate(thesis_controllers()):
         _error_panel(axes[i, 0], runs[c, "free"], 0.45, 0.6, "$x - x_d$", shared=False)
         _row_title(axes[i, 0], i, c)
         axes[i, 0].set_ylabel("error [µm]")
@@ -205,12 +210,13 @@ def _leak_position_fig(runs: Runs) -> Figure:
     """Figure 37: (a) position over the run, (b) error around x_d = 30 mm with the leak onset."""
     fig, ax = plt.subplots(2, 1, figsize=(10.0, 6.8), layout="constrained")
     fig.suptitle(f"Piston position — {SCENARIO_TITLES['leak']}", fontsize=11)
-    _position_panel(ax[0], runs, "leak", 0.0, runs["adrc", "leak"].trajectory["t"][-1])
+    end = runs[thesis_controllers()[0], "leak"].trajectory["t"][-1]
+    _position_panel(ax[0], runs, "leak", 0.0, end)
     _mark_leak(ax[0], "leak", label=True)
     ax[0].set_title("(a) whole run", loc="left")
     ax[0].legend(**_OUTSIDE)
-    for c in CONTROLLER_ORDER:
-        _error_panel(ax[1], runs[c, "leak"], 0.45, 0.6, f"$x - x_d$, {CONTROLLER_LABELS[c]}",
+    for c in thesis_controllers():
+        _error_panel(ax[1], runs[c, "leak"], 0.45, 0.6, f"$x - x_d$, {label(c)}",
                      shared=True)
     _mark_leak(ax[1], "leak", label=True)
     ax[1].axhline(0.0, color="k", lw=0.7, zorder=1, label="$x = x_d$ (30 mm)")
@@ -225,7 +231,7 @@ def _per_controller_fig(runs: Runs, scenario: str, title: str, ylabel: str,
                         draw: Callable[[Axes, RunSummary], str]) -> Figure:
     """3 rows, ``draw(ax, run)`` fills each and returns the subplot title suffix."""
     fig, axes = _controller_grid(f"{title} — {SCENARIO_TITLES[scenario]}")
-    for i, c in enumerate(CONTROLLER_ORDER):
+    for i, c in enumerate(thesis_controllers()):
         ax = axes[i, 0]
         _row_title(ax, i, c, draw(ax, runs[c, scenario]))
         _mark_leak(ax, scenario, label=i == 0)
@@ -250,8 +256,8 @@ def _draw_force(ax: Axes, run: RunSummary) -> str:
 def _draw_pressures(ax: Axes, run: RunSummary) -> str:
     """Actual and desired chamber pressures [kPa] with supply and atmosphere levels."""
     tr = run.trajectory
-    for key, color, dark, n in (("p1", "C0", "navy", "1"), ("p2", "C1", "saddlebrown", "2")):
-        ax.plot(tr["t"], tr[key] / 1e3, color=color, lw=0.7, label=f"$P_{n}$")
+    for key, col, dark, n in (("p1", "C0", "navy", "1"), ("p2", "C1", "saddlebrown", "2")):
+        ax.plot(tr["t"], tr[key] / 1e3, color=col, lw=0.7, label=f"$P_{n}$")
         ax.plot(tr["t"], tr[f"{key}_d"] / 1e3, color=dark, lw=1.1, ls="--",
                 label=f"$P_{{{n}D}}$ (desired)", zorder=4)
     ax.axhline(run.parameters["p_supply"] / 1e3, color="0.4", lw=0.7, ls=":",
@@ -264,7 +270,7 @@ def _draw_pressures(ax: Axes, run: RunSummary) -> str:
 def _draw_effort(ax: Axes, run: RunSummary) -> str:
     """u1 [kg/s], y-range clipped to 1.2 x the 99.5th percentile of |u1|."""
     u = run.trajectory["u1"]
-    ax.plot(run.trajectory["t"], u, color=CONTROLLER_COLORS[run.controller], lw=0.6,
+    ax.plot(run.trajectory["t"], u, color=color(run.controller), lw=0.6,
             label="$u_1$ (chamber 1)")
     lim = float(np.nanpercentile(np.abs(u), 99.5))
     clipped = np.count_nonzero(np.abs(u) > 1.2 * lim)
@@ -275,10 +281,10 @@ def _draw_effort(ax: Axes, run: RunSummary) -> str:
 
 def _valve_fig(runs: Runs, scenario: str) -> Figure:
     """Chamber-1 valve states at full resolution (left) and 1 ms duty cycle (right)."""
-    w0 = VALVE_WINDOWS.get(scenario, (runs[CONTROLLER_ORDER[0], scenario].window["t"][0],))[0]
+    w0 = VALVE_WINDOWS.get(scenario, (runs[thesis_controllers()[0], scenario].window["t"][0],))[0]
     fig, axes = _controller_grid(f"Chamber-1 valve states — {SCENARIO_TITLES[scenario]}",
                                  width_ratios=(1.45, 1.0), height=8.0)
-    for i, c in enumerate(CONTROLLER_ORDER):
+    for i, c in enumerate(thesis_controllers()):
         run = runs[c, scenario]
         w, ax = run.window, axes[i, 0]
         t_us = (w["t"] - w0) * 1e6
@@ -315,7 +321,7 @@ def _eso_fig(runs: Runs, zoom: tuple[float, float] = (0.2, 0.25)) -> Figure:
     """Figure 28: ESO estimate z1 of P1 against P1 [kPa], whole run and a zoom."""
     fig, axes = plt.subplots(2, 2, figsize=(11.5, 6.2), sharex="col", layout="constrained")
     fig.suptitle("ESO estimate of the chamber-1 pressure — free motion", fontsize=11)
-    for i, c in enumerate(("adrc", "eso-smc")):
+    for i, c in enumerate(_estimators()):
         tr = runs[c, "free"].trajectory
         for j, (t0, t1) in enumerate(((0.0, tr["t"][-1]), zoom)):
             ax, part = axes[i, j], _span(tr, t0, t1)
@@ -324,7 +330,7 @@ def _eso_fig(runs: Runs, zoom: tuple[float, float] = (0.2, 0.25)) -> Figure:
                     label="$\\hat P_1 = z_{1,1}$ (ESO)")
             ax.set_xlim(t0, t1)
             where = "whole run" if j == 0 else f"zoom {t0:g}–{t1:g} s"
-            ax.set_title(f"({'ab'[i]}) {CONTROLLER_LABELS[c]} — {where}", loc="left")
+            ax.set_title(f"({'ab'[i]}) {label(c)} — {where}", loc="left")
         axes[i, 0].set_ylabel("pressure [kPa]")
     axes[0, 1].legend(**_OUTSIDE)
     for ax in axes[-1]:
@@ -337,15 +343,15 @@ def _sweep_fig(sweep: list[SweepPoint]) -> Figure:
     fig, ax = plt.subplots(figsize=(9.0, 6.8), layout="constrained")
     ax.set_title("Valve switching rate vs controller period $T_s$ — free motion, thesis gains")
     unstable_label = "unstable at this $T_s$ (run failed)"
-    for c in CONTROLLER_ORDER:
+    for c in thesis_controllers():
         pts = sorted((p for p in sweep if p.controller == c), key=lambda p: p.sample_time)
         ok = [p for p in pts if p.switches_per_second is not None]
         bad = [p.sample_time * 1e6 for p in pts if p.switches_per_second is None]
         ax.plot([p.sample_time * 1e6 for p in ok], [p.switches_per_second for p in ok], "o-",
-                color=CONTROLLER_COLORS[c], lw=1.2, ms=5,
-                label=f"{CONTROLLER_LABELS[c]}, this model (all 4 valves)")
+                color=color(c), lw=1.2, ms=5,
+                label=f"{label(c)}, this model (all 4 valves)")
         if bad:  # drawn at the top edge: x in data, y in axes coordinates
-            ax.plot(bad, [0.97] * len(bad), "x", color=CONTROLLER_COLORS[c], ms=9, mew=2,
+            ax.plot(bad, [0.97] * len(bad), "x", color=color(c), ms=9, mew=2,
                     transform=ax.get_xaxis_transform(), clip_on=False, label=unstable_label)
             unstable_label = None
     ts = np.array(sorted({p.sample_time for p in sweep})) * 1e6
@@ -353,10 +359,10 @@ def _sweep_fig(sweep: list[SweepPoint]) -> Figure:
     if len(ts) and rates:  # through the geometric means of the data
         anchor = float(np.exp(np.mean(np.log(rates)))) * np.sqrt(ts[0] * ts[-1])
         ax.plot(ts, anchor / ts, color="0.4", lw=1.0, ls=":", label="∝ $1/T_s$ (guide)")
-    for c in CONTROLLER_ORDER:
-        rate = THESIS_CHAMBER1_EXCITATIONS[c] / THESIS_DURATION
-        ax.axhline(rate, color=CONTROLLER_COLORS[c], lw=1.0, ls="--",
-                   label=f"{CONTROLLER_LABELS[c]}, thesis (chamber 1, unknown solver step): "
+    for c in thesis_controllers():
+        rate = reference_result(c, "chamber1_excitations")["free"] / THESIS_DURATION
+        ax.axhline(rate, color=color(c), lw=1.0, ls="--",
+                   label=f"{label(c)}, thesis (chamber 1, unknown solver step): "
                          f"{rate:,.0f} /s")
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -9,8 +9,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from ..components.registry import controllers as _registered  # noqa: E402
 from .compare import RunSummary  # noqa: E402
-from .figures import CONTROLLER_LABELS, STYLE  # noqa: E402
+from .figures import STYLE  # noqa: E402
+from .labels import label  # noqa: E402
 
 
 def tradeoff_figure(runs: list[RunSummary], path: Path, scenario: str = "free") -> Path | None:
@@ -18,7 +20,7 @@ def tradeoff_figure(runs: list[RunSummary], path: Path, scenario: str = "free") 
     that has gain sets besides ``thesis``; gain sets named ``*pareto*`` are joined by a line.
     Returns the path, or None when there is nothing but the thesis gains."""
     pts = [r for r in runs if r.scenario == scenario and r.failure is None]
-    controllers = [c for c in CONTROLLER_LABELS
+    controllers = [c for c in _registered()
                    if any(r.controller == c and r.gain_set != "thesis" for r in pts)]
     if not controllers:
         return None
@@ -42,7 +44,7 @@ def tradeoff_figure(runs: list[RunSummary], path: Path, scenario: str = "free") 
             ax.set_xscale("log")
             ax.set_xlabel("valve on-switches per second [1/s] (all 4 valves)")
             ax.set_ylabel("IAE of x − x_d [mm s]")
-            ax.set_title(f"{CONTROLLER_LABELS[c]} — scenario '{scenario}'")
+            ax.set_title(f"{label(c)} — scenario '{scenario}'")
             ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), fontsize=8)
         fig.savefig(path)
         plt.close(fig)

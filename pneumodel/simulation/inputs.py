@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
-import math
+from collections.abc import Mapping
 from functools import cache
 
 import numpy as np
 import sympy as sp
 
-from ..parameters import Gains, Parameters, SimulationSettings
+from ..parameters import Parameters, SimulationSettings
 from ..symbolic import symbols as S
-from ..symbolic.controllers import eso_gains_discrete
 from ..symbolic.impedance import desired_pressures_unclamped
+from ..symbolic.layout import Layout
 from .scenarios import Scenario
 
 _DEFINITIONS = {**S.DERIVED_DEFINITIONS, **S.PREPARATION_DEFINITIONS}
+#: Per-chamber values of the named parameter values (``b_hat = "b_min"``).
+_NAMED = {"b_min": ("b_min1", "b_min2")}
 
 
 @cache
@@ -29,47 +31,56 @@ def derived_constants(parameters: Parameters) -> dict[str, float]:
     return {s.name: float(v) for s, v in zip(_DEFINITIONS, vals)}
 
 
-def resolved_gains(gains: Gains, derived: dict[str, float]) -> dict[str, float]:
-    """Gain symbol name -> value; ``b_hat = "b_min"`` becomes per-chamber b_min1, b_min2.
+def slot_values(layout: Layout, gains: Mapping[str, float | str],
+                derived: Mapping[str, float]) -> dict[str, float]:
+    """Parameter-slot symbol name -> value for the component parameters ``gains``.
 
-    Gains the controller does not use are NaN, so that an accidental use shows as a NaN run.
+    A named value (``b_hat = "b_min"``) becomes the chamber's own value in each slot; a number
+    goes to both slots of a per-chamber parameter.
     """
-    out = {name: float("nan") for name in S.GAINS}
-    for name, value in gains.values:
-        if name == "b_hat":
-            if value == "b_min":
-                out["b_hat1"], out["b_hat2"] = derived["b_min1"], derived["b_min2"]
-            else:
-                out["b_hat1"] = out["b_hat2"] = float(value)
+    out: dict[str, float] = {}
+    for slot in layout.slots:
+        value = gains[slot.parameter.name]
+        if isinstance(value, str):
+            out[slot.symbol.name] = derived[_NAMED[value][slot.chamber - 1]]
         else:
-            out[name] = float(value)
+            out[slot.symbol.name] = float(value)
     return out
 
 
 @cache
-def _eso_gain_evaluator():
-    w, t = sp.symbols("w t", positive=True)
-    return sp.lambdify((w, t), list(eso_gains_discrete(w, t)), modules="math")
+def _constant_evaluator(layout: Layout):
+    defs = layout.constant_definitions()
+    args = [s.symbol for s in layout.slots] + [S.T_s]
+    return sp.lambdify(args, list(defs.values()), modules="math"), tuple(defs)
 
 
-def run_constants(omega_o: float, sample_time: float) -> dict[str, float]:
-    """Discrete ESO gains for this run (NaN when the controller has no ESO)."""
-    if not math.isfinite(omega_o):
-        return {"eso_l1": float("nan"), "eso_l2": float("nan")}
-    l1, l2 = _eso_gain_evaluator()(omega_o, sample_time)
-    return {"eso_l1": float(l1), "eso_l2": float(l2)}
+def run_constants(layout: Layout, slots: Mapping[str, float], sample_time: float
+                  ) -> dict[str, float]:
+    """The components' constants (e.g. discrete ESO gains) for this run."""
+    if not layout.constants:
+        return {}
+    fn, names = _constant_evaluator(layout)
+    vals = fn(*(slots[s.symbol.name] for s in layout.slots), sample_time)
+    return {sym.name: float(v) for sym, v in zip(names, vals)}
 
 
 def parameter_vector(
-    parameters: Parameters, gains: Gains, settings: SimulationSettings, scenario: Scenario
+    layout: Layout, parameters: Parameters, gains: Mapping[str, float | str],
+    settings: SimulationSettings, scenario: Scenario,
 ) -> np.ndarray:
-    """The numeric vector in the order of :data:`pneumodel.symbolic.symbols.PARAMETER_VECTOR`."""
+    """The numeric vector in the order of ``layout.parameter_vector``.
+
+    ``gains`` maps every parameter of the layout's controller and driver to its value.
+    """
     derived = derived_constants(parameters)
-    values = {**parameters.as_dict(), **derived, **resolved_gains(gains, derived)}
+    values = {**parameters.as_dict(), **derived}
     values["sample_time"] = settings.sample_time
-    values["wall_on"] = 1.0 if scenario.wall else 0.0
-    values.update(run_constants(values["omega_o"], settings.sample_time))
-    return np.array([values[s.name] for s in S.PARAMETER_VECTOR], dtype=float)
+    values["wall_on"] = 1.0 if scenario.wall_on else 0.0
+    slots = slot_values(layout, gains, derived)
+    values.update(slots)
+    values.update(run_constants(layout, slots, settings.sample_time))
+    return np.array([values[s.name] for s in layout.parameter_vector], dtype=float)
 
 
 def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
@@ -81,15 +92,19 @@ def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     return float(p1d.subs(subs)), float(p2d.subs(subs))
 
 
-def initial_state(parameters: Parameters, scenario: Scenario) -> np.ndarray:
-    """(x, v, p1, p2, z1_1, z2_1, z1_2, z2_2, u_eso_1, u_eso_2) at t = 0."""
-    p1, p2 = zero_force_pressures(parameters)
-    return np.array([scenario.x0, 0.0, p1, p2, p1, 0.0, p2, 0.0, 0.0, 0.0])
+def initial_state(layout: Layout, parameters: Parameters, scenario: Scenario) -> np.ndarray:
+    """Loop state at t = 0: piston at rest at x0, zero-force pressures, component states at
+    their declared initial values (``"pressure"``: the chamber's initial pressure)."""
+    p = zero_force_pressures(parameters)
+    comp = []
+    for st, chamber, _ in layout.controller_states + layout.driver_states:
+        if st.initial == "pressure":
+            comp.append(p[chamber - 1] if chamber else p[0])
+        else:
+            comp.append(float(st.initial))
+    return np.array([scenario.x0, 0.0, p[0], p[1], *comp])
 
 
 def sample_inputs(scenario: Scenario, t: np.ndarray) -> np.ndarray:
-    """Per-sample inputs (x_d, v_d, a_d, leak1, leak2) as a 5 x len(t) array."""
-    w = np.zeros((5, t.size))
-    w[0] = scenario.reference(t)
-    w[3] = scenario.leak(t)
-    return w
+    """Per-sample inputs (x_d, v_d, a_d, leak1, leak2, f_ext) as a 6 x len(t) array."""
+    return scenario.sample_inputs(t)

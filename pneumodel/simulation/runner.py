@@ -11,17 +11,13 @@ import numpy as np
 
 from .. import __version__
 from ..codegen.compile import BuildResult, NativeCaller, build
-from ..codegen.functions import (
-    RECORD_NAMES,
-    STATE_NAMES,
-    ModelOptions,
-    chunk_function,
-    model_fingerprint,
-)
+from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
+from ..components.registry import plugin_paths
 from ..metrics import MetricsAccumulator, valve_states
 from ..parameters import InputError, Preset, load_preset
 from .inputs import initial_state, parameter_vector, sample_inputs
 from .scenarios import Scenario, get_scenario
+from .stability import choose_substeps
 
 #: Samples per call of the compiled loop: large enough to amortise the call, small enough that
 #: building the mapaccum graph stays cheap (its cost grows with the length).
@@ -30,7 +26,6 @@ CHUNK = 10_000
 MAX_TRAJECTORY_ROWS = 20_000
 #: Width of the bins over which the fraction of time each valve is open is reported [s].
 DUTY_BIN = 1e-3
-_IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
 
 
 class SimulationFailure(RuntimeError):
@@ -64,6 +59,8 @@ class SimulationResult:
 
 
 def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float) -> None:
+    # Rows 0..3 of every record are x, v, p1, p2 (Layout.record_names).
+    _IDX = {"x": 0, "v": 1, "p1": 2, "p2": 3}
     x, v, p1, p2 = (records[_IDX[n]] for n in ("x", "v", "p1", "p2"))
     # A few reductions decide the normal case; the masks below only run to locate a failure.
     if (np.isfinite(records).all() and x.min() >= 0 and x.max() <= stroke
@@ -85,9 +82,42 @@ def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: 
         raise SimulationFailure((k0 + i) * ts, state, why)
 
 
-def build_loop(options: ModelOptions, compiled: bool = True) -> BuildResult:
-    """The chunked closed loop of ``options``: compiled (from the cache) or the casadi VM."""
-    return build(chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled)
+def build_loop(options: ModelOptions, compiled: bool = True,
+               announce: Callable[[str], None] | None = None) -> BuildResult:
+    """The chunked closed loop of ``options``: compiled (from the cache) or the casadi VM.
+
+    ``announce(message)`` is called before a library is compiled (a cache miss)."""
+    return build(chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled,
+                 announce=announce)
+
+
+def prepare(controller: str, scenario: str | Scenario, preset: Preset | None = None,
+            params: Mapping[str, float] | None = None,
+            gains: Mapping[str, float | str] | None = None,
+            settings: Mapping[str, object] | None = None, refine: int = 1):
+    """Validate a run before anything is built: (scenario, config, options, notes).
+
+    The scenario's own parameter changes apply first, ``params`` win over them; the scenario
+    is checked against the resulting plant (references and walls inside the stroke, leaks
+    against the valves' largest flow); the plant step is checked against (or chosen from) the
+    stability bound. ``notes`` are one-line warnings and choices to show the user.
+    """
+    sc = get_scenario(scenario)
+    base = preset if preset is not None else load_preset()
+    if not isinstance(refine, int) or refine < 1 or refine > 64:
+        raise InputError(f"refine = {refine}: allowed range [1, 64] (integer)")
+    merged_params = {**sc.plant_overrides(), **(params or {})}
+    cfg = base.with_overrides(controller, merged_params, gains, settings)
+    notes = list(sc.check(cfg.parameters))
+    par = cfg.parameters
+    if sc.wall_on and not 0.0 < par.x_obj < par.stroke:
+        raise InputError(f"x_obj = {par.x_obj:g}: allowed range (0, stroke = {par.stroke:g}) m "
+                         f"(the wall of scenario {sc.name})")
+    choice = choose_substeps(par, cfg.simulation)
+    if choice.note and (choice.chosen != "given" or refine == 1):
+        notes.append(choice.note)
+    options = ModelOptions.from_settings(controller, cfg.simulation, choice.substeps * refine)
+    return sc, cfg, options, notes
 
 
 def simulate(
@@ -101,13 +131,14 @@ def simulate(
     compiled: bool = True,
     progress: Callable[[int, int], None] | None = None,
     window: tuple[float, float] | None = None,
+    announce: Callable[[str], None] | None = None,
 ) -> SimulationResult:
     """Simulate the sampled-data closed loop.
 
     Parameters
     ----------
-    controller : "adrc", "smc" or "eso-smc".
-    scenario : a scenario name of :data:`~pneumodel.simulation.scenarios.SCENARIOS` or object.
+    controller : a registered controller (:func:`pneumodel.components.controllers`).
+    scenario : a built-in scenario name, a scenario file, or a Scenario.
     preset : base configuration (default: the thesis preset).
     params, gains, settings : overrides (validated); ``params`` wins over the scenario's own.
     refine : multiplies the RK4 substeps per sample (plant resolution) at fixed T_s.
@@ -120,16 +151,12 @@ def simulate(
     ------
     InputError on bad input; SimulationFailure on NaN/inf or a state out of physical bounds.
     """
-    sc = get_scenario(scenario) if isinstance(scenario, str) else scenario
-    base = preset if preset is not None else load_preset()
-    if not isinstance(refine, int) or refine < 1 or refine > 64:
-        raise InputError(f"refine = {refine}: allowed range [1, 64] (integer)")
-    merged_params = {**dict(sc.parameter_overrides), **(params or {})}
-    cfg = base.with_overrides(controller, merged_params, gains, settings)
+    sc, cfg, options, notes = prepare(controller, scenario, preset, params, gains, settings,
+                                      refine)
     sim = cfg.simulation
-    options = ModelOptions.from_settings(controller, sim, sim.substeps * refine)
+    layout = options.layout
     fingerprint = model_fingerprint(options)
-    built = build_loop(options, compiled)
+    built = build_loop(options, compiled, announce)
     if built.path is not None:
         fn = NativeCaller(built.function, built.path)
     else:
@@ -140,9 +167,12 @@ def simulate(
 
     ts = sim.sample_time
     n_samples = int(round(sc.duration / ts))
-    p = parameter_vector(cfg.parameters, cfg.gains[controller], sim, sc)
-    X = initial_state(cfg.parameters, sc)
-    acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps)
+    p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim, sc)
+    X = initial_state(layout, cfg.parameters, sc)
+    names = layout.record_names
+    idx = {n: i for i, n in enumerate(names)}
+    acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps,
+                             sc.mean_error_window, names)
     stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
     kept: list[np.ndarray] = []
     in_window: list[np.ndarray] = []
@@ -168,13 +198,13 @@ def simulate(
             if np.any(sel):
                 in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
         bins = np.minimum(((k0 + np.arange(n_valid)) * ts / DUTY_BIN).astype(np.int64), n_bins - 1)
-        states = valve_states(R[_IDX["mode1"]], R[_IDX["mode2"]])
+        states = valve_states(R[idx["mode1"]], R[idx["mode2"]])
         for j in range(4):
             duty[j] += np.bincount(bins, weights=states[j], minlength=n_bins)
         bin_count += np.bincount(bins, minlength=n_bins)
         X = np.asarray(X_end).ravel()
         if n_valid == CHUNK and not np.all(np.isfinite(X)):
-            state = dict(zip(STATE_NAMES[:4], map(float, X[:4])))
+            state = dict(zip(layout.state_names[:4], map(float, X[:4])))
             raise SimulationFailure((k0 + CHUNK) * ts, state, "non-finite value")
         if progress is not None:
             progress(k0 + n_valid, n_samples)
@@ -182,14 +212,14 @@ def simulate(
 
     traj_arr = np.hstack(kept)
     trajectory = {"t": traj_arr[0]}
-    trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(RECORD_NAMES)})
+    trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(names)})
     duty /= np.maximum(bin_count, 1)
     metrics = acc.result()
     metrics["wall_time_s"] = wall
     window_data: dict[str, np.ndarray] = {}
     if in_window:
         w_arr = np.hstack(in_window)
-        window_data = {"t": w_arr[0], **{n: w_arr[i + 1] for i, n in enumerate(RECORD_NAMES)}}
+        window_data = {"t": w_arr[0], **{n: w_arr[i + 1] for i, n in enumerate(names)}}
     return SimulationResult(
         controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
         trajectory=trajectory, window=window_data,
@@ -198,5 +228,8 @@ def simulate(
         backend=built.origin if built.origin == "vm" else "compiled",
         model_hash=fingerprint, wall_time_s=wall,
         info={"build": built.origin, "substeps": options.substeps, "samples": n_samples,
-              "pneumodel": __version__},
+              "pneumodel": __version__, "notes": notes, "driver": options.driver,
+              "component_states": tuple(sym.name for sym in layout.component_state),
+              "plugins": plugin_paths(),
+              "substeps_chosen": "given" if sim.substeps is not None else "stability bound"},
     )

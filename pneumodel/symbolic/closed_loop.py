@@ -1,7 +1,10 @@
 """One controller sample of the closed loop: measurements -> desired pressures -> u -> modes.
 
-The plant between samples (valve modes held) is :func:`pneumodel.symbolic.plant.plant_rhs`;
-:mod:`pneumodel.codegen.functions` integrates it and chains samples.
+The controller and the valve driver are the declared components of a
+:class:`~pneumodel.symbolic.layout.Layout`; their laws are instantiated here (the controller
+once per chamber). The plant between samples (valve modes held) is
+:func:`pneumodel.symbolic.plant.plant_rhs`; :mod:`pneumodel.codegen.functions` integrates it
+and chains samples.
 """
 
 from __future__ import annotations
@@ -10,20 +13,13 @@ from dataclasses import dataclass
 
 import sympy as sp
 
+from ..components.declare import ChamberView, DriverView
+from ..components.ops import Ops
 from . import symbols as S
-from .controllers import (
-    adrc_law,
-    eso_smc_law,
-    eso_update,
-    smc_law,
-    smooth_valve_mode,
-    valve_mode,
-)
 from .impedance import desired_force, desired_pressures
-from .plant import chamber_flow, chamber_volumes, wall_force
+from .layout import Layout
+from .plant import chamber_flow, chamber_volumes, load_force
 from .program import Program
-
-ESO_CONTROLLERS = ("adrc", "eso-smc")
 
 
 @dataclass(frozen=True)
@@ -38,72 +34,89 @@ class SampleProgram:
     u2: sp.Symbol
     mode1: sp.Symbol
     mode2: sp.Symbol
-    controller_state: tuple[sp.Expr, ...]  # next value of symbols.CONTROLLER_STATE
-    eso_estimate: tuple[sp.Expr, ...]  # (z1_1, z2_1, z1_2, z2_2) used at this sample
+    component_state: tuple[sp.Expr, ...]  # next value of layout.component_state
 
     def outputs(self) -> list[sp.Expr]:
-        return [*self.controller_state, self.p1_d, self.p2_d, self.f_load, self.u1, self.u2,
-                self.mode1, self.mode2, *self.eso_estimate]
+        """Next component state, then p1_d, p2_d, f_load, u1, u2, mode1, mode2."""
+        return [*self.component_state, self.p1_d, self.p2_d, self.f_load, self.u1, self.u2,
+                self.mode1, self.mode2]
+
+
+def _next_states(comp, returned, expected, where: str) -> list:
+    """The law's next-state dict in declaration order; a missing or extra name is an error."""
+    returned = dict(returned or {})
+    names = [st.name for st in comp.states]
+    missing = [n for n in names if n not in returned]
+    extra = [n for n in returned if n not in names]
+    if missing or extra:
+        raise ValueError(f"{comp.kind} {comp.name} ({comp.origin}): the law {where} returned "
+                         f"next states {sorted(returned)}, declared {names}")
+    return [sp.sympify(returned[n]) for n in names]
 
 
 def controller_sample(
-    controller: str, eso_input: str = "commanded", impedance_form: str = "printed",
-    valve: str = "relay",
+    layout: Layout, eso_input: str = "commanded", impedance_form: str = "printed",
+    flavour: str = "exact",
 ) -> SampleProgram:
-    """Build the symbolic controller sample for ``controller`` in {adrc, smc, eso-smc}.
+    """Build the symbolic controller sample of ``layout``'s controller and valve driver.
 
-    ``eso_input`` selects what the ESO is told was applied over the previous sample: the
-    commanded u (thesis) or the valve flow delivered at the measured pressures. ``valve``
-    "smooth" replaces the valve decision by its smoothed form (width ``symbols.valve_width``)
-    for the tuning surrogate; the exact model is "relay".
+    ``eso_input`` selects what a law's ``u_applied`` is (what an observer is told was applied
+    over the sample): the commanded u (thesis) or the valve flow delivered at the measured
+    pressures. ``flavour`` "smooth" builds every law with the smoothed operations (the tuning
+    surrogate, widths :data:`~pneumodel.symbolic.symbols.SURROGATE_WIDTHS`); the exact model
+    is "exact".
     """
+    if eso_input not in ("commanded", "delivered"):
+        raise ValueError(f"unknown eso_input {eso_input!r}")
+    ops = Ops(flavour)
     prog = Program()
     x, v, p1, p2 = S.PLANT_STATE
-    f_load = prog.let("f_load", wall_force(x))
+    f_load = prog.let("f_load", load_force(x, S.f_ext))
     f_d = prog.let("f_d", desired_force(x, v, f_load, S.x_d, S.v_d, S.a_d, impedance_form))
     p1_d_expr, p2_d_expr = desired_pressures(f_d)
     p1_d, p2_d = prog.let("p1_d", p1_d_expr), prog.let("p2_d", p2_d_expr)
-    z11, z21, z12, z22, ue1, ue2 = S.CONTROLLER_STATE
+    volumes = chamber_volumes(x)
+    areas = (S.A1, S.A2)
+    dvolumes = (S.A1 * v, -S.A2 * v)
+    applied = [sp.Symbol(f"u_applied_{i}", real=True) for i in (1, 2)]
 
-    if controller in ESO_CONTROLLERS:
-        z = []
-        for i, (z1, z2, ue, p, b_hat) in enumerate(
-            ((z11, z21, ue1, p1, S.b_hat1), (z12, z22, ue2, p2, S.b_hat2)), start=1
-        ):
-            z1n, z2n = eso_update(z1, z2, ue, p, b_hat, S.eso_l1, S.eso_l2, S.T_s)
-            z += [prog.let(f"z1_{i}_next", z1n), prog.let(f"z2_{i}_next", z2n)]
-        z11n, z21n, z12n, z22n = z
-        if controller == "adrc":
-            u1 = adrc_law(z11n, z21n, p1_d, S.omega_c, S.b_hat1)
-            u2 = adrc_law(z12n, z22n, p2_d, S.omega_c, S.b_hat2)
-        else:
-            u1 = eso_smc_law(z11n, z21n, p1_d, S.p_esmc, S.eta, S.b_hat1)
-            u2 = eso_smc_law(z12n, z22n, p2_d, S.p_esmc, S.eta, S.b_hat2)
-    elif controller == "smc":
-        V1, V2 = chamber_volumes(x)
-        u1 = smc_law(p1, p1_d, V1, S.A1 * v, S.eta, S.phi)
-        u2 = smc_law(p2, p2_d, V2, -S.A2 * v, S.eta, S.phi)
-        z11n, z21n, z12n, z22n = z11, z21, z12, z22
-    else:
-        raise ValueError(f"unknown controller {controller!r}")
-    u1, u2 = prog.let("u1", u1), prog.let("u2", u2)
-    if valve == "relay":
-        m1 = prog.let("mode1_k", valve_mode(u1, S.delta))
-        m2 = prog.let("mode2_k", valve_mode(u2, S.delta))
-    elif valve == "smooth":  # the tuning surrogate (pneumodel.tuning.surrogate)
-        m1 = prog.let("mode1_k", smooth_valve_mode(u1, S.delta, S.valve_width))
-        m2 = prog.let("mode2_k", smooth_valve_mode(u2, S.delta, S.valve_width))
-    else:
-        raise ValueError(f"unknown valve {valve!r}")
+    ctrl = layout.controller
+    us, ctrl_next = [], []
+    for i, (p, p_d) in enumerate(((p1, p1_d), (p2, p2_d)), start=1):
+        view = ChamberView(
+            index=i, x=x, v=v, p=p, f_load=f_load, p_d=p_d, volume=volumes[i - 1],
+            dvolume=dvolumes[i - 1], area=areas[i - 1], b=S.kRT / volumes[i - 1],
+            k_gas=S.P["k_gas"], kRT=S.kRT, p_avg=S.p_avg, p_supply=S.P["p_supply"],
+            p_atm=S.P["p_atm"], pressure_scale=S.P["p_supply"] - S.P["p_atm"], t_s=S.T_s,
+            u_applied=applied[i - 1],
+            let=lambda name, expr, i=i: prog.let(f"{name}_{i}", expr),
+        )
+        u, nxt = ctrl.law(view, layout.parameter_namespace("controller", i),
+                          layout.state_namespace(i), ops)
+        us.append(prog.let(f"u{i}", u))
+        ctrl_next.append(_next_states(ctrl, nxt, ctrl.states, f"for chamber {i}"))
+
+    drv = layout.driver
+    dview = DriverView(u=(us[0], us[1]), p=(p1, p2), p_supply=S.P["p_supply"],
+                       p_atm=S.P["p_atm"], t_s=S.T_s,
+                       let=lambda name, expr: prog.let(f"driver_{name}", expr))
+    modes, drv_nxt = drv.law(dview, layout.parameter_namespace("driver", 1),
+                             layout.state_namespace(None), ops)
+    m1, m2 = prog.let("mode1_k", modes[0]), prog.let("mode2_k", modes[1])
+    drv_next = _next_states(drv, drv_nxt, drv.states, "")
+
     if eso_input == "commanded":
-        ue1n, ue2n = u1, u2
-    elif eso_input == "delivered":
-        ue1n = prog.let("u_delivered_1", chamber_flow(m1, p1, prog, "1"))
-        ue2n = prog.let("u_delivered_2", chamber_flow(m2, p2, prog, "2"))
+        delivered = us
     else:
-        raise ValueError(f"unknown eso_input {eso_input!r}")
-    return SampleProgram(
-        program=prog, f_load=f_load, p1_d=p1_d, p2_d=p2_d, u1=u1, u2=u2, mode1=m1, mode2=m2,
-        controller_state=(z11n, z21n, z12n, z22n, ue1n, ue2n),
-        eso_estimate=(z11n, z21n, z12n, z22n),
-    )
+        delivered = [prog.let("u_delivered_1", chamber_flow(m1, p1, prog, "1")),
+                     prog.let("u_delivered_2", chamber_flow(m2, p2, prog, "2"))]
+    subs = {applied[0]: delivered[0], applied[1]: delivered[1]}
+    # u_applied may only appear in the next states: anywhere else it would make the law
+    # depend on its own output.
+    used = set().union(*(e.free_symbols for _, e in prog.assignments))
+    if used & set(applied):
+        raise ValueError(f"controller {ctrl.name} ({ctrl.origin}): u_applied may appear only "
+                         f"in the next states, not in u or an intermediate")
+    state_exprs = [e.xreplace(subs) for e in ctrl_next[0] + ctrl_next[1] + drv_next]
+    return SampleProgram(program=prog, f_load=f_load, p1_d=p1_d, p2_d=p2_d, u1=us[0],
+                         u2=us[1], mode1=m1, mode2=m2, component_state=tuple(state_exprs))

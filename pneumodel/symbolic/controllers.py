@@ -12,8 +12,16 @@ from .symbols import P, kRT, p_avg
 
 __all__ = [
     "eso_gains_continuous", "eso_gains_discrete", "eso_update", "adrc_law", "smc_terms",
-    "smc_law", "sat", "eso_smc_law", "valve_mode", "smooth_valve_mode", "smooth_abs",
+    "smc_law", "sat", "eso_smc_law", "smooth_abs",
 ]
+
+
+def _exact(ops):
+    if ops is not None:
+        return ops
+    from ..components.ops import EXACT
+
+    return EXACT
 
 
 def eso_gains_continuous(omega_o) -> tuple[sp.Expr, sp.Expr]:
@@ -58,42 +66,33 @@ def sat(s, phi) -> sp.Expr:
     return sp.Piecewise((s / phi, sp.Abs(s) <= phi), (sp.sign(s), True))
 
 
-def smc_terms(volume, dvolume) -> tuple[sp.Expr, sp.Expr, sp.Expr]:
+def smc_terms(volume, dvolume, ops=None, dvolume_scale=1) -> tuple[sp.Expr, sp.Expr, sp.Expr]:
     """SMC model terms for one chamber: b = kRT/V (real time), f_hat (74), bound F (80).
 
     Written with the chamber's own volume V and dV/dt (chamber 1: A1 (x + x_inact), A1 v;
-    chamber 2: A2 (L - x + x_inact), -A2 v) and the pressure estimate P_avg.
+    chamber 2: A2 (L - x + x_inact), -A2 v) and the pressure estimate P_avg. ``ops`` (default
+    exact) supplies |dV/dt|; ``dvolume_scale`` [m^3/s] is its smoothing scale.
     """
+    ops = _exact(ops)
     b = kRT / volume
     f_hat = -P["k_gas"] * p_avg * dvolume / volume
-    bound = P["k_gas"] * p_avg * sp.Abs(dvolume) / volume
+    bound = P["k_gas"] * p_avg * ops.abs(dvolume, dvolume_scale) / volume
     return b, f_hat, bound
 
 
-def smc_law(p, p_d, volume, dvolume, eta, phi) -> sp.Expr:
+def smc_law(p, p_d, volume, dvolume, eta, phi, ops=None, dvolume_scale=1) -> sp.Expr:
     """Sliding-mode control (87): u = (-f_hat - (F + eta) sat(s/phi)) / b, s = P - P_D."""
-    b, f_hat, bound = smc_terms(volume, dvolume)
-    return (-f_hat - (bound + eta) * sat(p - p_d, phi)) / b
+    ops = _exact(ops)
+    b, f_hat, bound = smc_terms(volume, dvolume, ops, dvolume_scale)
+    return (-f_hat - (bound + eta) * ops.sat(p - p_d, phi)) / b
 
 
-def eso_smc_law(z1, z2, p_d, p_esmc, eta, b_hat) -> sp.Expr:
-    """ESO-based SMC (102): u = (-z2 - P_ESMC (z1 - P_D) - eta sgn(z1 - P_D)) / b_hat."""
+def eso_smc_law(z1, z2, p_d, p_esmc, eta, b_hat, ops=None, scale=1) -> sp.Expr:
+    """ESO-based SMC (102): u = (-z2 - P_ESMC (z1 - P_D) - eta sgn(z1 - P_D)) / b_hat.
+
+    ``ops`` (default exact) supplies sgn; ``scale`` [Pa] is its smoothing scale."""
     s_hat = z1 - p_d
-    return (-z2 - p_esmc * s_hat - eta * sp.sign(s_hat)) / b_hat
-
-
-def valve_mode(u, threshold) -> sp.Expr:
-    """Valve-pair decision: charge (+1) if u > threshold, exhaust (-1) if u < -threshold, else 0."""
-    return sp.Piecewise((1, u > threshold), (-1, u < -threshold), (0, True))
-
-
-def smooth_valve_mode(u, threshold, width) -> sp.Expr:
-    """Smoothed valve decision for gradient-based tuning: a continuous opening in (-1, 1).
-
-    (tanh((u - threshold)/width) + tanh((u + threshold)/width)) / 2 tends to
-    :func:`valve_mode` as ``width`` [kg/s] -> 0 for every u with |u| != threshold.
-    """
-    return (sp.tanh((u - threshold) / width) + sp.tanh((u + threshold) / width)) / 2
+    return (-z2 - p_esmc * s_hat - eta * _exact(ops).sign(s_hat, scale)) / b_hat
 
 
 def smooth_abs(value, width) -> sp.Expr:

@@ -27,7 +27,7 @@ from .symbols import (
 
 __all__ = [
     "chamber_volumes", "orifice_flow", "valve_ports", "chamber_flow", "plant_rhs",
-    "pressure_rate", "wall_force", "friction_force", "piston_acceleration",
+    "pressure_rate", "wall_force", "load_force", "friction_force", "piston_acceleration",
     "end_stop_projection", "clamp",
 ]
 
@@ -133,18 +133,28 @@ def friction_force(v: sp.Expr) -> sp.Expr:
     return P["f_coulomb"] * sp.sign(v)
 
 
-def piston_acceleration(x, v, p1, p2) -> sp.Expr:
-    """Piston acceleration [m/s^2] from (1) with the physical sign of the rod term."""
-    net = p1 * A1 - p2 * A2 - P["p_atm"] * Ap - P["beta"] * v - friction_force(v) - wall_force(x)
+def load_force(x: sp.Expr, f_ext: sp.Expr = 0) -> sp.Expr:
+    """Load force F_L [N] on the rod, as the load cell measures it: wall plus external force."""
+    return wall_force(x) + f_ext
+
+
+def piston_acceleration(x, v, p1, p2, f_ext=0) -> sp.Expr:
+    """Piston acceleration [m/s^2] from (1) with the physical sign of the rod term.
+
+    ``f_ext`` [N] is an external force on the rod, counted like the wall force (positive
+    opposes extension)."""
+    net = (p1 * A1 - p2 * A2 - P["p_atm"] * Ap - P["beta"] * v - friction_force(v)
+           - load_force(x, f_ext))
     return net / P["mass"]
 
 
 def plant_rhs(
-    x, v, p1, p2, mode1, mode2, leak1, leak2, prog: Program | None = None
+    x, v, p1, p2, mode1, mode2, leak1, leak2, prog: Program | None = None, f_ext=0
 ) -> tuple[sp.Expr, ...]:
     """Time derivative of the plant state (x, v, p1, p2) with the valve modes held.
 
-    With ``prog`` the chamber flows are bound as intermediates ``mdot1``, ``mdot2``.
+    With ``prog`` the chamber flows are bound as intermediates ``mdot1``, ``mdot2``;
+    ``f_ext`` [N] is the external force on the rod (held over the sample).
     """
     prog = prog if prog is not None else Program()
     V1, V2 = chamber_volumes(x)
@@ -152,7 +162,7 @@ def plant_rhs(
     mdot2 = prog.let("mdot2", chamber_flow(mode2, p2, prog, "2") + leak2)
     return (
         v,
-        piston_acceleration(x, v, p1, p2),
+        piston_acceleration(x, v, p1, p2, f_ext),
         pressure_rate(mdot1, p1, V1, A1 * v),
         pressure_rate(mdot2, p2, V2, -A2 * v),
     )

@@ -6,10 +6,12 @@ These groups fix the layout of the numeric vectors that the generated functions 
 * ``DERIVED``: constants computed from the primitives once per run (areas, flow constants
   ...), with their defining expressions in :data:`DERIVED_DEFINITIONS`. Keeping them as
   symbols keeps pow(), sqrt() and divisions of constants out of the hot loop;
-* ``GAINS``: the controller gains (the union over controllers; unused ones are NaN);
 * ``SETTINGS``: sample time and scenario switches;
-* ``RUN_CONSTANTS``: functions of gains and settings (discrete ESO gains);
 * states and per-sample inputs.
+
+The components' parameters, constants and states (controller gains, ESO memory, ...) are not
+here: they are declared by each component (:mod:`pneumodel.components`) and laid out after
+these by :class:`pneumodel.symbolic.layout.Layout`.
 
 ``PREPARATION_DEFINITIONS`` (b_min1, b_min2) are read only while preparing the inputs.
 """
@@ -71,29 +73,15 @@ PREPARATION_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     / ((sp.pi * P["d_piston"] ** 2 / 4 - sp.pi * P["d_rod"] ** 2 / 4) * P["stroke"]),
 }
 
-# --- gains ---------------------------------------------------------------------------------------
-omega_c, omega_o, b_hat1, b_hat2, eta, phi, p_esmc = _syms(
-    "omega_c omega_o b_hat1 b_hat2 eta phi p_esmc", **_pos
-)
-delta = sp.Symbol("valve_threshold", nonnegative=True, real=True)
-GAINS: dict[str, sp.Symbol] = {
-    s.name: s for s in (omega_c, omega_o, b_hat1, b_hat2, eta, phi, p_esmc, delta)
-}
-
 # --- settings ------------------------------------------------------------------------------------
 T_s = sp.Symbol("sample_time", **_pos)
 wall_on = sp.Symbol("wall_on", nonnegative=True, real=True)  # 1 with the wall, 0 without
 SETTINGS: dict[str, sp.Symbol] = {s.name: s for s in (T_s, wall_on)}
 
-# --- run constants: functions of gains and settings, computed once per run -----------------------
-# Discrete ESO gains (see controllers.eso_gains_discrete, which defines them).
-eso_l1, eso_l2 = _syms("eso_l1 eso_l2", **_real)
-RUN_CONSTANTS: dict[str, sp.Symbol] = {s.name: s for s in (eso_l1, eso_l2)}
-
-#: Order of the numeric parameter vector that every generated function takes.
-PARAMETER_VECTOR: tuple[sp.Symbol, ...] = (
-    tuple(PRIMITIVE.values()) + tuple(DERIVED.values()) + tuple(GAINS.values())
-    + tuple(SETTINGS.values()) + tuple(RUN_CONSTANTS.values())
+#: Order of the plant part of the numeric parameter vector (the same for every controller);
+#: the components' parameters and constants follow it (:class:`pneumodel.symbolic.layout.Layout`).
+PLANT_VECTOR: tuple[sp.Symbol, ...] = (
+    tuple(PRIMITIVE.values()) + tuple(DERIVED.values()) + tuple(SETTINGS.values())
 )
 
 # --- states and inputs ---------------------------------------------------------------------------
@@ -101,29 +89,26 @@ x, v = sp.Symbol("x", real=True), sp.Symbol("v", real=True)
 p1, p2 = _syms("p1 p2", **_pos)
 PLANT_STATE: tuple[sp.Symbol, ...] = (x, v, p1, p2)
 
-# Controller memory: ESO states per chamber and the ESO input of the previous sample.
-z11, z21, z12, z22, ue1, ue2 = _syms("z1_1 z2_1 z1_2 z2_2 u_eso_1 u_eso_2", **_real)
-CONTROLLER_STATE: tuple[sp.Symbol, ...] = (z11, z21, z12, z22, ue1, ue2)
-
 # Valve modes held over a sample: +1 charge, 0 hold, -1 exhaust.
 mode1, mode2 = _syms("mode1 mode2", **_real)
-# Per-sample exogenous inputs: reference and its derivatives, leak flows into each chamber.
-x_d, v_d, a_d, leak1, leak2 = _syms("x_d v_d a_d leak1 leak2", **_real)
-SAMPLE_INPUT: tuple[sp.Symbol, ...] = (x_d, v_d, a_d, leak1, leak2)
+# Per-sample exogenous inputs: reference and its derivatives, leak flows into each chamber,
+# external force on the rod (measured by the load cell together with the wall force).
+x_d, v_d, a_d, leak1, leak2, f_ext = _syms("x_d v_d a_d leak1 leak2 f_ext", **_real)
+SAMPLE_INPUT: tuple[sp.Symbol, ...] = (x_d, v_d, a_d, leak1, leak2, f_ext)
 
 
 # --- surrogate widths (tuning only; not part of PARAMETER_VECTOR) -----------------------------
 #: Smoothing widths of the tuning surrogate: valve opening [kg/s], |x - x_d| [m], |delta mode| [-],
-#: |u| [kg/s].
-valve_width, error_width, tv_width, effort_width = _syms(
-    "valve_width error_width tv_width effort_width", **_pos
+#: |u| [kg/s], and the relative width of the components' sign/abs/step [-]
+#: (:class:`pneumodel.components.ops.Ops`).
+valve_width, error_width, tv_width, effort_width, law_width = _syms(
+    "valve_width error_width tv_width effort_width law_width", **_pos
 )
-SURROGATE_WIDTHS: tuple[sp.Symbol, ...] = (valve_width, error_width, tv_width, effort_width)
+SURROGATE_WIDTHS: tuple[sp.Symbol, ...] = (
+    valve_width, error_width, tv_width, effort_width, law_width
+)
 
 
-def declared_symbols() -> set[sp.Symbol]:
-    """All symbols a model expression may contain."""
-    return (
-        set(PARAMETER_VECTOR) | set(PLANT_STATE) | set(CONTROLLER_STATE)
-        | {mode1, mode2} | set(SAMPLE_INPUT)
-    )
+def plant_symbols() -> set[sp.Symbol]:
+    """The symbols a plant expression may contain (the layout adds the components')."""
+    return set(PLANT_VECTOR) | set(PLANT_STATE) | {mode1, mode2} | set(SAMPLE_INPUT)

@@ -37,6 +37,9 @@ from .surrogate import Surrogate, SurrogateSpec
 
 #: Surrogate cost reported where the surrogate diverges (J is ~1 per unit weight elsewhere).
 DIVERGED_COST = 1e3
+#: Relative width of the components' smoothed sign/abs/step (``law_width``), fixed over the
+#: continuation: 1e-3 x the scale each law declares (for pressures, 0.1 % of P_s - P_atm).
+LAW_WIDTH = 1e-3
 #: Default valve-smoothing widths, relative to the thesis gains' mean |u| per chamber.
 DEFAULT_RELATIVE_WIDTHS: tuple[float, ...] = (3.0, 1.0, 0.3)
 
@@ -133,25 +136,39 @@ class _Gradient(ca.Callback):
 class SurrogateObjective:
     """J_sur and its gradient, with the exact objective's normalisers and weights."""
 
-    def __init__(self, exact, chunk: int = 2000) -> None:
+    def __init__(self, exact, chunk: int = 2000, law_width: float = LAW_WIDTH) -> None:
+        from ..simulation.runner import prepare
+
         job = exact.job
         self.exact = exact
         names = tuple(v.name for v in job.variables)
         self.weights = dict(job.scenarios)
         fixed = {k: v for k, v in exact.base_gains.items() if k not in names}
-        self.surrogate = Surrogate(
-            SurrogateSpec(job.controller, names), tuple(self.weights), job.horizon,
-            fixed=fixed, sample_time=job.sample_time, chunk=chunk,
-        )
-        effort = [exact.normalisers[s]["control_effort"] for s in self.weights]
+        scenarios = tuple(exact.scenarios.values())
+        # The surrogate smooths the exact model the objective runs (same substeps, driver).
+        _, _, options, _ = prepare(job.controller, scenarios[0], exact.preset,
+                                   settings={"sample_time": job.sample_time})
+        spec = SurrogateSpec(job.controller, names, options.eso_input, options.impedance_form,
+                             options.substeps, options.driver)
+        self.surrogate = Surrogate(spec, scenarios, job.horizon, preset=exact.preset,
+                                   fixed=fixed, sample_time=job.sample_time, chunk=chunk)
+        effort = [exact.reference_metrics[s]["control_effort"] for s in self.weights]
         duration = job.horizon
-        # typical |u| per chamber at the thesis gains [kg/s]: sets the smoothing widths
+        # typical |u| per chamber at the reference gains [kg/s]: sets the smoothing widths
         self.u_scale = float(np.mean(effort) / (2 * duration))
+        self.law_width = law_width
         self._cache: dict[tuple, tuple[float, np.ndarray]] = {}
-        self._z_thesis = exact.log_from_gains({**exact.thesis_gains, "valve_threshold": max(
-            float(exact.thesis_gains.get("valve_threshold", 0.0)), 1e-12)})
-        self.widths = (self.u_scale, 1e-7, 0.1, 0.01 * self.u_scale)
+        # The reference point in log space (a gain of 0, such as the thesis's threshold, has
+        # no logarithm: it is taken as 1e-12).
+        start = dict(job.start)
+        self._z_thesis = exact.log_from_gains({
+            k: (max(float(v), 1e-12) if not isinstance(v, str) else start[k])
+            for k, v in exact.reference_gains.items() if k in names})
+        self.widths = (self.u_scale, 1e-7, 0.1, 0.01 * self.u_scale, law_width)
         self.normalisers = dict(exact.normalisers)
+        #: With normalise = "none" the scales are fixed; else each stage re-normalises by the
+        #: surrogate's own metrics at the reference gains.
+        self.fixed_scales = job.normalise == "none"
         #: Surrogate rollouts allowed per stage (each costs seconds at the full horizon).
         self.budget = 10**9
         self.rollouts = 0
@@ -163,8 +180,10 @@ class SurrogateObjective:
         """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
         gains, so that J_sur(thesis) = sum of the weights at every width (and, as the widths
         shrink, the normalisers tend to the exact ones)."""
-        self.widths = (valve_width, 1e-7, 0.1, 0.01 * self.u_scale)
+        self.widths = (valve_width, 1e-7, 0.1, 0.01 * self.u_scale, self.law_width)
         self.rollouts = 0
+        if self.fixed_scales:
+            return
         metrics = self.surrogate.evaluate(self._z_thesis, self.widths)
         self.normalisers = {s: {k: getattr(m, k) for k in ("iae_position_m_s",
                                                            "switches_per_second",

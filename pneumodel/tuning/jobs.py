@@ -5,15 +5,21 @@ bounds, optimised in log scale), fixed values for the other gains, the cost weig
 horizon, free-form options of the gradient stage, the derivative-free baseline and a seed::
 
     name = "adrc-thesis"            # optional, default: the file stem
-    controller = "adrc"             # adrc | smc | eso-smc
+    controller = "adrc"             # any registered controller (built-in or --plugin)
+    preset = "thesis"               # optional: a preset name or file (relative to the job)
     seed = 1                        # integer >= 0
-    sample_time = 1e-6              # s, optional (default: the thesis preset's T_s)
-    horizon = 0.6                   # s, optional, (0, 0.6]; scenarios are truncated to it
-    [scenarios]                     # scenario name = weight (> 0)
+    sample_time = 1e-6              # s, optional (default: the preset's T_s)
+    horizon = 0.6                   # s, optional, (0, shortest scenario]; scenarios are cut
+    normalise = "thesis"            # optional: "thesis" | "start" | "none" (see objective)
+    [scenarios]                     # scenario name or .toml file (relative) = weight (> 0)
     free = 1.0
-    [variables]                     # gain name = [lo, hi], 0 < lo < hi
-    omega_c = [1e3, 2e5]
-    valve_threshold = [1e-3, 10.0]
+    [variables]                     # gain name = [lo, hi] (0 < lo < hi), or "declared":
+    omega_c = [1e3, 2e5]            #   the component's declared tuning range
+    valve_threshold = "declared"
+    [scales]                        # optional, with normalise = "none": the unit of each term
+    iae_position_m_s = 1e-3         #   m s   (default 1e-3 x horizon: a mean |e| of 1 mm)
+    switches_per_second = 100.0     #   1/s
+    control_effort = 1e-2           #   kg
     [start]                         # optional start values of decision variables
     [fixed]                         # optional values of non-decision gains
     [weights]
@@ -32,6 +38,7 @@ As everywhere in pneumodel (:mod:`pneumodel.parameters`), a bad job raises
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
@@ -40,22 +47,24 @@ from pathlib import Path
 from typing import Any
 
 from ..parameters import (
-    CONTROLLERS,
-    GAIN_SPECS,
     Bound,
     InputError,
     _check,
     check_controller,
+    controller_names,
+    gain_specs,
     load_preset,
 )
-from ..simulation.scenarios import SCENARIOS
+from ..simulation.scenarios import SCENARIOS, Scenario, get_scenario
 
-#: Longest horizon [s]: the scenarios' duration (every scenario of SPEC section 5 is 0.6 s).
-MAX_HORIZON: float = min(s.duration for s in SCENARIOS.values())
 BASELINE_METHODS: tuple[str, ...] = ("nelder-mead",)
+NORMALISERS: tuple[str, ...] = ("thesis", "start", "none")
+#: Metrics of the three terms of J and the unit each is scaled by when normalise = "none".
+SCALE_KEYS: tuple[str, ...] = ("iae_position_m_s", "switches_per_second", "control_effort")
 
-_TOP_KEYS = ("name", "controller", "seed", "sample_time", "horizon", "scenarios", "variables",
-             "start", "fixed", "weights", "solver", "baseline")
+_TOP_KEYS = ("name", "controller", "preset", "seed", "sample_time", "horizon", "normalise",
+             "scenarios", "variables", "start", "fixed", "weights", "scales", "solver",
+             "baseline")
 _WEIGHT_KEYS = ("tracking", "switching", "effort")
 _BASELINE_KEYS = ("method", "max_evaluations")
 _NONNEGATIVE = Bound(0.0, None)
@@ -118,17 +127,41 @@ class TuningJob:
     solver: dict[str, Any] = field(default_factory=dict)
     baseline: BaselineOptions = field(default_factory=BaselineOptions)
     source: str = "<mapping>"
+    preset: str = "thesis"
+    normalise: str = "thesis"
+    scales: tuple[tuple[str, float], ...] = ()
 
     @property
     def variable_names(self) -> tuple[str, ...]:
         """Names of the decision variables, in decision-vector order."""
         return tuple(v.name for v in self.variables)
 
+    def _resolve(self, name: str) -> str:
+        """A file name relative to the job file; a built-in name as it is."""
+        if name.endswith(".toml") and not Path(name).is_absolute() and self.source.endswith(
+                ".toml"):
+            return str(Path(self.source).parent / name)
+        return name
+
+    def load_preset(self):
+        """The job's preset (validated)."""
+        return load_preset(self._resolve(self.preset))
+
+    def scenario_objects(self) -> list[Scenario]:
+        """The job's scenarios, truncated to the horizon, in job order."""
+        out = []
+        for name, _ in self.scenarios:
+            sc = get_scenario(self._resolve(name))
+            out.append(dataclasses.replace(sc, duration=min(self.horizon, sc.duration)))
+        return out
+
     def as_dict(self) -> dict[str, Any]:
         """The job as a TOML-shaped, JSON-ready dict; :func:`job_from_mapping` reads it back."""
         return {
             "name": self.name,
             "controller": self.controller,
+            "preset": self.preset,
+            "normalise": self.normalise,
             "seed": self.seed,
             "sample_time": self.sample_time,
             "horizon": self.horizon,
@@ -137,6 +170,7 @@ class TuningJob:
             "start": dict(self.start),
             "fixed": dict(self.fixed),
             "weights": {k: getattr(self.weights, k) for k in _WEIGHT_KEYS},
+            **({"scales": dict(self.scales)} if self.scales else {}),
             "solver": dict(self.solver),
             "baseline": {k: getattr(self.baseline, k) for k in _BASELINE_KEYS},
         }
@@ -182,8 +216,8 @@ def _weight(where: str, value: Any, bound: Bound) -> float:
     return v
 
 
-def _variables(controller: str, raw: Mapping[str, Any]) -> tuple[Variable, ...]:
-    spec = GAIN_SPECS[controller]
+def _variables(controller: str, driver: str, raw: Mapping[str, Any]) -> tuple[Variable, ...]:
+    spec = gain_specs(controller, driver)
     if not raw:
         raise InputError(f"job.variables: at least one decision variable; allowed: "
                          f"{', '.join(spec)}")
@@ -192,32 +226,42 @@ def _variables(controller: str, raw: Mapping[str, Any]) -> tuple[Variable, ...]:
         where = f"job.variables.{name}"
         if name not in spec:
             raise InputError(f"{where}: not a gain of {controller}; allowed: {', '.join(spec)}")
+        declared = spec[name]
+        if bounds == "declared":
+            if declared.tuning is None:
+                raise InputError(f"{where}: {controller} declares no tuning range for {name}; "
+                                 f"give bounds [lo, hi]")
+            bounds = list(declared.tuning)
         if not isinstance(bounds, list) or len(bounds) != 2:
-            raise InputError(f"{where}: expected bounds [lo, hi] (got {bounds!r})")
+            raise InputError(f"{where}: expected bounds [lo, hi] or \"declared\" "
+                             f"(got {bounds!r})")
         lo, hi = (_number(where, b) for b in bounds)
         # Log scale needs 0 < lo; lo < hi leaves something to optimise.
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
             raise InputError(
                 f"{where}: bounds must satisfy 0 < lo < hi (got [{lo:g}, {hi:g}])"
             )
-        out.append(Variable(name, lo, hi, spec[name][0]))
+        if not (declared.bound.contains(lo) and declared.bound.contains(hi)):
+            raise InputError(f"{where}: bounds [{lo:g}, {hi:g}] leave the allowed range "
+                             f"{declared.bound.describe()} {declared.unit}")
+        out.append(Variable(name, lo, hi, declared.unit))
     return tuple(out)
 
 
-def _thesis_start(controller: str, variable: Variable) -> float:
-    """The thesis value of a gain, clipped into the variable's bounds.
+def _preset_start(preset, controller: str, variable: Variable) -> float:
+    """The preset's value of a gain, clipped into the variable's bounds.
 
-    A thesis value outside the log domain (valve_threshold = 0) gives the geometric mean of
-    the bounds; ADRC's b_hat = "b_min" (per chamber) gives the smaller chamber's b_min, the
-    single number closest to the thesis's choice (ESO-SMC's thesis b_hat is 2.5e9 ~ b_min1).
+    A value outside the log domain (valve_threshold = 0) gives the geometric mean of the
+    bounds; a named per-chamber value (ADRC's b_hat = "b_min") gives the smaller of the two
+    chambers' values, the single number closest to it (ESO-SMC's thesis b_hat is
+    2.5e9 ~ b_min1).
     """
-    preset = load_preset()
     value = preset.gains[controller][variable.name]
-    if value == "b_min":
-        from ..simulation.inputs import derived_constants
+    if isinstance(value, str):
+        from ..simulation.inputs import _NAMED, derived_constants
 
         d = derived_constants(preset.parameters)
-        value = min(d["b_min1"], d["b_min2"])
+        value = min(d[k] for k in _NAMED[value])
     value = float(value)
     if value <= 0.0:
         return math.sqrt(variable.lo * variable.hi)
@@ -225,7 +269,7 @@ def _thesis_start(controller: str, variable: Variable) -> float:
 
 
 def _start(
-    controller: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
+    preset, controller: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
 ) -> tuple[tuple[str, float], ...]:
     by_name = {v.name: v for v in variables}
     for name in raw:
@@ -240,15 +284,15 @@ def _start(
             value = _number(where, raw[v.name])
             _check(where, value, Bound(v.lo, v.hi), v.unit)
         else:
-            value = _thesis_start(controller, v)
+            value = _preset_start(preset, controller, v)
         out.append((v.name, value))
     return tuple(out)
 
 
 def _fixed(
-    controller: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
+    controller: str, driver: str, variables: tuple[Variable, ...], raw: Mapping[str, Any]
 ) -> tuple[tuple[str, float | str], ...]:
-    spec = GAIN_SPECS[controller]
+    spec = gain_specs(controller, driver)
     decided = {v.name for v in variables}
     out: list[tuple[str, float | str]] = []
     for name, value in raw.items():
@@ -258,12 +302,11 @@ def _fixed(
         if name in decided:
             raise InputError(f"{where}: also a decision variable in [variables]; a gain is "
                              f"either fixed or optimised")
-        if name == "b_hat" and value == "b_min":
-            out.append((name, "b_min"))
+        if isinstance(value, str) and value in spec[name].named:
+            out.append((name, value))
             continue
-        unit, bound = spec[name]
         v = _number(where, value)
-        _check(where, v, bound, unit)
+        _check(where, v, spec[name].bound, spec[name].unit)
         out.append((name, v))
     return tuple(out)
 
@@ -282,36 +325,61 @@ def job_from_mapping(
         raise InputError(f"job.name: expected a non-empty string (got {name!r})")
     controller = doc["controller"]
     if not isinstance(controller, str):
-        raise InputError(f"job.controller: expected one of {', '.join(CONTROLLERS)}")
+        raise InputError(f"job.controller: expected one of {', '.join(controller_names())}")
     try:
         check_controller(controller)
     except InputError as exc:
         raise InputError(f"job.{exc}") from None
     seed = _integer("job.seed", doc["seed"], Bound(0, None))
 
-    preset = load_preset()
-    ts_bound = Bound(0.0, 1e-2, lo_open=True)  # as SimulationSettings.sample_time
-    sample_time = _number("job.sample_time", doc.get("sample_time", preset.simulation.sample_time))
-    _check("job.sample_time", sample_time, ts_bound, "s")
-    horizon = _number("job.horizon", doc.get("horizon", MAX_HORIZON))
-    _check("job.horizon", horizon, Bound(0.0, MAX_HORIZON, lo_open=True), "s")
-    if horizon < sample_time:
-        raise InputError(f"job.horizon = {horizon:g}: allowed range "
-                         f"[sample_time = {sample_time:g}, {MAX_HORIZON:g}] s")
+    preset_name = doc.get("preset", "thesis")
+    if not isinstance(preset_name, str):
+        raise InputError("job.preset: expected a preset name or a .toml file")
+    probe = TuningJob(name="", controller=controller, seed=0, sample_time=1.0, horizon=1.0,
+                      scenarios=(), variables=(), start=(), fixed=(),
+                      weights=CostWeights(1.0, 0.0), source=source, preset=preset_name)
+    try:
+        preset = probe.load_preset()
+    except InputError as exc:
+        raise InputError(f"job.preset: {exc}") from None
+    driver = preset.simulation.driver
+    normalise = doc.get("normalise", "thesis")
+    if normalise not in NORMALISERS:
+        raise InputError(f"job.normalise: '{normalise}' is unknown; allowed: "
+                         f"{', '.join(NORMALISERS)}")
 
     raw_scenarios = _table("job.scenarios", doc["scenarios"])
     if not raw_scenarios:
-        raise InputError(f"job.scenarios: at least one scenario; allowed: {', '.join(SCENARIOS)}")
-    scenarios = []
+        raise InputError(f"job.scenarios: at least one scenario; allowed: {', '.join(SCENARIOS)} "
+                         f"or .toml files")
+    scenarios, durations = [], []
     for s, w in raw_scenarios.items():
-        if s not in SCENARIOS:
-            raise InputError(f"job.scenarios.{s}: unknown scenario; allowed: "
-                             f"{', '.join(SCENARIOS)}")
+        try:
+            sc = get_scenario(probe._resolve(s))
+        except InputError as exc:
+            raise InputError(f"job.scenarios.{s}: {exc}") from None
+        durations.append(sc.duration)
         scenarios.append((s, _weight(f"job.scenarios.{s}", w, _POSITIVE)))
+    max_horizon = min(durations)
 
-    variables = _variables(controller, _table("job.variables", doc["variables"]))
-    start = _start(controller, variables, _table("job.start", doc.get("start", {})))
-    fixed = _fixed(controller, variables, _table("job.fixed", doc.get("fixed", {})))
+    ts_bound = Bound(0.0, 1e-2, lo_open=True)  # as SimulationSettings.sample_time
+    sample_time = _number("job.sample_time", doc.get("sample_time", preset.simulation.sample_time))
+    _check("job.sample_time", sample_time, ts_bound, "s")
+    horizon = _number("job.horizon", doc.get("horizon", max_horizon))
+    _check("job.horizon", horizon, Bound(0.0, max_horizon, lo_open=True), "s")
+    if horizon < sample_time:
+        raise InputError(f"job.horizon = {horizon:g}: allowed range "
+                         f"[sample_time = {sample_time:g}, {max_horizon:g}] s")
+
+    variables = _variables(controller, driver, _table("job.variables", doc["variables"]))
+    start = _start(preset, controller, variables, _table("job.start", doc.get("start", {})))
+    fixed = _fixed(controller, driver, variables, _table("job.fixed", doc.get("fixed", {})))
+    raw_scales = _table("job.scales", doc.get("scales", {}))
+    _no_unknown("job.scales", raw_scales, SCALE_KEYS)
+    if raw_scales and normalise != "none":
+        raise InputError(f"job.scales: only with normalise = \"none\" (here {normalise!r})")
+    scales = tuple((k, _weight(f"job.scales.{k}", raw_scales[k], _POSITIVE))
+                   for k in SCALE_KEYS if k in raw_scales)
 
     raw_weights = _table("job.weights", doc["weights"])
     _no_unknown("job.weights", raw_weights, _WEIGHT_KEYS)
@@ -339,6 +407,7 @@ def job_from_mapping(
         name=name, controller=controller, seed=seed, sample_time=sample_time, horizon=horizon,
         scenarios=tuple(scenarios), variables=variables, start=start, fixed=fixed,
         weights=weights, solver=solver, baseline=BaselineOptions(method, budget), source=source,
+        preset=preset_name, normalise=normalise, scales=scales,
     )
 
 

@@ -17,16 +17,23 @@ job's horizon) simulated by :func:`pneumodel.simulation.runner.simulate` at the 
 - EFF_s = ``metrics["control_effort"]``, the integral of |u1| + |u2| [kg];
 - w_s the scenario weights and W_track, W_switch, W_effort the job's cost weights.
 
-The normalisers IAE_s(thesis), ... are the metrics at the thesis (Table II) gains of the
-controller, computed once per objective, so J(thesis) = W_track + W_switch + W_effort. A term
-whose weight is 0 is left out (its normaliser may then be 0). A gain set whose simulation
+The normalisers IAE_s(ref), ... are chosen by the job's ``normalise``:
+
+- ``"thesis"`` (default): the metrics at the preset's gains of the controller (for the thesis
+  preset, Table II), so J(thesis) = W_track + W_switch + W_effort;
+- ``"start"``: the metrics at the job's start gains, so J(start) = the sum of the weights —
+  for a plant where the preset's gains fail;
+- ``"none"``: fixed scales with units (job ``[scales]``; defaults 1 mm x horizon [m s] for the
+  IAE, i.e. a mean |x - x_d| of 1 mm, 100 switches/s, 0.01 kg of effort), the same for every
+  scenario.
+
+A term whose weight is 0 is left out (its normaliser may then be 0). A gain set whose simulation
 fails (:class:`~pneumodel.simulation.runner.SimulationFailure`) has J = +inf, with the failure
 message recorded; the optimisers see a bad point, never an exception.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -36,9 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from ..parameters import GAIN_SPECS, InputError, load_preset
-from ..simulation.scenarios import SCENARIOS, Scenario
+from ..components.registry import load_plugins, plugin_paths
+from ..parameters import InputError, Preset, gain_specs
+from ..simulation.scenarios import Scenario
 from .jobs import TuningJob
+
+#: Default scales of the terms with normalise = "none" (IAE: per second of horizon).
+DEFAULT_SCALES = {"iae_position_m_s": 1e-3, "switches_per_second": 100.0,
+                  "control_effort": 1e-2}
 
 #: The metrics kept per scenario in an :class:`Evaluation` (SPEC section 7 names).
 METRIC_KEYS: tuple[str, ...] = (
@@ -73,7 +85,8 @@ class Evaluation:
 
 
 def _run_scenario(
-    controller: str, scenario: Scenario, gains: Mapping[str, float | str], sample_time: float
+    controller: str, scenario: Scenario, gains: Mapping[str, float | str], sample_time: float,
+    preset: Preset | None = None,
 ) -> tuple[dict[str, Any] | None, str | None]:
     """Simulate one scenario: (metrics, None) or (None, failure message).
 
@@ -83,7 +96,7 @@ def _run_scenario(
     from ..simulation.runner import SimulationFailure, simulate
 
     try:
-        r = simulate(controller, scenario, gains=dict(gains),
+        r = simulate(controller, scenario, preset, gains=dict(gains),
                      settings={"sample_time": sample_time})
     except SimulationFailure as exc:
         return None, str(exc)
@@ -108,8 +121,8 @@ class ExactObjective:
 
     Raises
     ------
-    InputError if the thesis gains themselves fail at the job's T_s and horizon, or give a
-    zero normaliser for a term with positive weight: J would be undefined.
+    InputError if the normalising gains (thesis or start) fail at the job's T_s and horizon,
+    or give a zero normaliser for a term with positive weight: J would be undefined.
     """
 
     def __init__(self, job: TuningJob, jobs: int | None = None) -> None:
@@ -120,12 +133,10 @@ class ExactObjective:
         self.jobs = n_jobs
         self.variable_names: tuple[str, ...] = job.variable_names
         self.scenarios: dict[str, Scenario] = {
-            name: dataclasses.replace(SCENARIOS[name],
-                                      duration=min(job.horizon, SCENARIOS[name].duration))
-            for name, _ in job.scenarios
+            name: sc for (name, _), sc in zip(job.scenarios, job.scenario_objects())
         }
-        preset = load_preset()
-        order = tuple(GAIN_SPECS[job.controller])
+        self.preset = preset = job.load_preset()
+        order = tuple(gain_specs(job.controller, preset.simulation.driver))
         self.thesis_gains: dict[str, float | str] = dict(preset.gains[job.controller].values)
         #: Gains of every non-decision variable: thesis values overridden by [fixed].
         self.base_gains: dict[str, float | str] = {
@@ -145,25 +156,45 @@ class ExactObjective:
         if n_jobs > 1:
             self._prebuild()
 
-        metrics, failure = self._simulate(self.thesis_gains)
+        #: The gains the normalisers come from: the preset's (thesis) or the job's start.
+        self.reference_gains = (self.thesis_gains if job.normalise == "thesis"
+                                else self._full(dict(job.start)))
+        ref_name = {"thesis": "the preset's gains", "start": "the start gains",
+                    "none": "the start gains"}[job.normalise]
+        metrics, failure = self._simulate(self.reference_gains)
         if failure is not None:
+            hint = ("; set normalise = \"start\" with a [start] that works, or \"none\""
+                    if job.normalise == "thesis" else "; choose another [start]")
             raise InputError(
-                f"job.sample_time = {job.sample_time:g}: the thesis gains of {job.controller} "
-                f"fail there, so J has no normaliser ({failure})"
+                f"job.sample_time = {job.sample_time:g}: {ref_name} of {job.controller} "
+                f"fail there, so J has no normaliser ({failure}){hint}"
             )
-        self.normalisers: dict[str, dict[str, float]] = {
-            s: {metric: float(metrics[s][metric]) for _, metric in TERMS} for s in metrics
-        }
+        self.reference_metrics = metrics
+        if job.normalise == "none":
+            scales = {**DEFAULT_SCALES, **dict(job.scales)}
+            if "iae_position_m_s" not in dict(job.scales):
+                scales["iae_position_m_s"] = DEFAULT_SCALES["iae_position_m_s"] * job.horizon
+            self.normalisers = {s: {metric: scales[metric] for _, metric in TERMS}
+                                for s in self.scenarios}
+        else:
+            self.normalisers = {
+                s: {metric: float(metrics[s][metric]) for _, metric in TERMS} for s in metrics
+            }
         for attr, metric in TERMS:
             for s, n in self.normalisers.items():
                 if getattr(job.weights, attr) > 0 and not n[metric] > 0:
                     raise InputError(
-                        f"job.weights.{attr}: the thesis gains give {metric} = {n[metric]:g} "
-                        f"in scenario {s}, so the term cannot be normalised; set it to 0"
+                        f"job.weights.{attr}: {ref_name} give {metric} = {n[metric]:g} "
+                        f"in scenario {s}, so the term cannot be normalised; set it to 0 "
+                        f"or use normalise = \"none\""
                     )
-        #: J at the thesis gains (W_track + W_switch + W_effort up to rounding).
-        self.thesis = Evaluation(dict(self.thesis_gains), self._cost(metrics), metrics)
-        self._cache[self._key(self.thesis_gains)] = self.thesis
+        #: J at the reference gains (W_track + W_switch + W_effort up to rounding, unless
+        #: normalise = "none").
+        self.reference = Evaluation(dict(self.reference_gains), self._cost(metrics), metrics)
+        self._cache[self._key(self.reference_gains)] = self.reference
+        #: J at the preset's gains (None if they fail: then J(thesis) = inf is recorded).
+        self.thesis = self.reference if job.normalise == "thesis" else \
+            self._store(dict(self._full(self.thesis_gains)), self._simulate(self.thesis_gains))
 
     # -- decision vector <-> gains -------------------------------------------------------
 
@@ -233,7 +264,8 @@ class ExactObjective:
                 todo[key] = full
         if self.jobs > 1 and len(todo) > 1:
             c, ts, n = self.job.controller, self.job.sample_time, len(self.scenarios)
-            tasks = [(c, sc, dict(g), ts) for g in todo.values() for sc in self.scenarios.values()]
+            tasks = [(c, sc, dict(g), ts, self.preset) for g in todo.values()
+                     for sc in self.scenarios.values()]
             flat = list(self._executor().map(_run_task, tasks))
             for i, full in enumerate(todo.values()):
                 self._store(full, self._collect(flat[i * n:(i + 1) * n]))
@@ -285,7 +317,7 @@ class ExactObjective:
         the result is the same as the serial one.
         """
         c, ts = self.job.controller, self.job.sample_time
-        tasks = [(c, sc, dict(gains), ts) for sc in self.scenarios.values()]
+        tasks = [(c, sc, dict(gains), ts, self.preset) for sc in self.scenarios.values()]
         if self.jobs == 1 or len(tasks) == 1:
             results = []
             for task in tasks:
@@ -311,15 +343,18 @@ class ExactObjective:
 
     def _prebuild(self) -> None:
         """Compile the loop once here, so that workers only load it from the cache."""
-        from ..codegen.functions import ModelOptions
-        from ..simulation.runner import build_loop
+        from ..simulation.runner import build_loop, prepare
 
-        build_loop(ModelOptions.from_settings(self.job.controller, load_preset().simulation))
+        sc = next(iter(self.scenarios.values()))
+        _, _, options, _ = prepare(self.job.controller, sc, self.preset,
+                                   settings={"sample_time": self.job.sample_time})
+        build_loop(options)
 
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
             workers = min(self.jobs, len(self.scenarios), os.cpu_count() or 1)
-            self._pool = ProcessPoolExecutor(max_workers=max(workers, 1))
+            self._pool = ProcessPoolExecutor(max_workers=max(workers, 1), initializer=load_plugins,
+                                             initargs=(plugin_paths(),))
         return self._pool
 
     def close(self) -> None:

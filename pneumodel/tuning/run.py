@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ..codegen.functions import ModelOptions, model_fingerprint
+from ..codegen.functions import model_fingerprint
 from ..io import atomic_write_text
-from ..parameters import InputError, load_preset
+from ..parameters import InputError
 from ..report.outputs import versions
 from .baseline import run_baseline
 from .gradient import DEFAULT_RELATIVE_WIDTHS, tune_gradient
@@ -102,16 +102,30 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     widths = opts.relative_widths
     log = log or (lambda msg: None)
     start = time.perf_counter()
-    sim = load_preset().simulation
+    from ..components.registry import plugin_paths
+    from ..simulation.runner import prepare
+
+    preset = job.load_preset()
+    first = job.scenario_objects()[0]
+    _, _, options, _ = prepare(job.controller, first, preset,
+                               settings={"sample_time": job.sample_time})
     doc: dict[str, Any] = {
         "controller": job.controller, "job": job.as_dict(),
+        "preset": preset.source, "preset_lineage": list(preset.lineage),
+        "normaliser": job.normalise,
         "scenarios": [name for name, _ in job.scenarios], "complete": False,
-        "model_hash": model_fingerprint(ModelOptions.from_settings(job.controller, sim)),
+        "model_hash": model_fingerprint(options), "substeps": options.substeps,
         "versions": versions(),
+        **({"plugins": list(plugin_paths())} if plugin_paths() else {}),
     }
     with ExactObjective(job) as exact:
         doc["thesis"] = _evaluation_doc(exact.thesis)
-        log(f"thesis gains: exact J = {exact.thesis.cost:.4f}")
+        if job.normalise != "thesis":
+            doc["reference"] = _evaluation_doc(exact.reference)
+        log(f"preset gains: exact J = {exact.thesis.cost:.4f}"
+            + (f" (J normalised by the {job.normalise} gains: J = {exact.reference.cost:.4f})"
+               if job.normalise == "start" else
+               " (J in absolute scales)" if job.normalise == "none" else ""))
         try:
             if opts.screening:
                 log(f"screening: {opts.screening} Sobol points on exact J, continuations from "
@@ -151,6 +165,7 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                                "exact_cost": base.exact_cost, "evaluations": base.evaluations,
                                "wall_time_s": base.wall_time_s, "message": base.message}
             log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
+            doc["recommended"] = _recommended(doc, exact, log)
             doc["complete"] = True
         except KeyboardInterrupt:
             best = min([exact.thesis, *exact.evaluations], key=lambda e: e.cost)
@@ -163,6 +178,26 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     path = out_dir / "result.json"
     atomic_write_text(path, json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
     return path
+
+
+def _recommended(doc: dict, exact: ExactObjective, log: Callable[[str], None]) -> dict:
+    """The job's best gain set (gradient stage or baseline, lowest exact J), its source, and
+    the decision variables that sit on a bound of the job's box (flagged: the optimum may lie
+    outside)."""
+    candidates = [("gradient", doc["tuned"]), ("baseline", doc["baseline"])]
+    source, best = min(candidates, key=lambda c: (c[1]["exact_cost"], c[0] != "gradient"))
+    at_bounds = []
+    for v in exact.job.variables:
+        value = float(best["gains"][v.name])
+        for side, bound in (("lower", v.lo), ("upper", v.hi)):
+            if abs(np.log(value) - np.log(bound)) < 1e-6:
+                at_bounds.append({"variable": v.name, "bound": side, "value": bound})
+    for b in at_bounds:
+        log(f"warning: recommended {b['variable']} = {b['value']:g} is on the {b['bound']} "
+            f"bound of the job's box; the optimum may lie outside it")
+    log(f"recommended: the {source} answer, exact J {best['exact_cost']:.4f}")
+    return {"source": source, "gains": best["gains"], "exact_cost": best["exact_cost"],
+            "at_bounds": at_bounds}
 
 
 def _jsonable(obj):

@@ -2,8 +2,10 @@
 
 Through valves that follow the sign of u the sampled closed loop is piecewise constant in the
 gains: its gradient is exactly zero. The surrogate is generated from the same symbolic source
-(:func:`pneumodel.symbolic.closed_loop.controller_sample` with ``valve="smooth"``, the same
-plant, RK4 substeps and end stops) with three smoothed cost integrands
+(:func:`pneumodel.symbolic.closed_loop.controller_sample` with ``flavour="smooth"``: every law
+of the controller and the valve driver written with the smoothed operations of
+:class:`pneumodel.components.ops.Ops`; the same plant, RK4 substeps and end stops) with three
+smoothed cost integrands
 (:func:`pneumodel.symbolic.controllers.smooth_abs`):
 
 * tracking: sum over samples of smooth_abs(x - x_d, error_width) T_s  ->  IAE [m s];
@@ -31,28 +33,22 @@ import sympy as sp
 
 from ..codegen.compile import NativeCaller, build
 from ..codegen.functions import (
-    N_PARAM,
+    N_INPUT,
     CasadiSymbols,
     ModelOptions,
+    integrate_sample,
     model_fingerprint,
-    rk4_substep,
 )
 from ..codegen.sympy_to_casadi import program_to_casadi, to_casadi
-from ..parameters import GAIN_SPECS, InputError, Preset, load_preset
+from ..parameters import InputError, Preset, gain_specs, load_preset
 from ..simulation.inputs import initial_state, parameter_vector, sample_inputs
 from ..simulation.scenarios import Scenario, get_scenario
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
-from ..symbolic.controllers import eso_gains_discrete, smooth_abs
+from ..symbolic.controllers import smooth_abs
 
-#: Surrogate state: plant and controller state (10), previous valve openings (2), and the
-#: accumulated tracking, total-variation and effort integrals (3).
-N_STATE = 15
-_IDX = {s.name: i for i, s in enumerate(S.PARAMETER_VECTOR)}
-#: Parameter-vector entries set by each decision variable (b_hat drives both chambers).
-VARIABLE_ENTRIES = {"omega_c": ("omega_c",), "omega_o": ("omega_o",),
-                    "b_hat": ("b_hat1", "b_hat2"), "eta": ("eta",), "phi": ("phi",),
-                    "p_esmc": ("p_esmc",), "valve_threshold": ("valve_threshold",)}
+#: Widths of the smoothed model (:data:`pneumodel.symbolic.symbols.SURROGATE_WIDTHS`).
+N_WIDTHS = len(S.SURROGATE_WIDTHS)
 
 
 @dataclass(frozen=True)
@@ -64,9 +60,10 @@ class SurrogateSpec:
     eso_input: str = "commanded"
     impedance_form: str = "printed"
     substeps: int = 2
+    driver: str = "relay"
 
     def __post_init__(self) -> None:
-        allowed = GAIN_SPECS[self.controller]
+        allowed = gain_specs(self.controller, self.driver)
         for v in self.variables:
             if v not in allowed:
                 raise InputError(f"variables.{v}: not a gain of {self.controller}; allowed: "
@@ -74,55 +71,69 @@ class SurrogateSpec:
 
     def model_options(self) -> ModelOptions:
         """The exact model's options this surrogate smooths."""
-        return ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps)
+        return ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps,
+                            self.driver)
+
+    @property
+    def layout(self):
+        return self.model_options().layout
+
+    @property
+    def n_state(self) -> int:
+        """Surrogate state: loop state, previous valve openings (2), and the accumulated
+        tracking, total-variation and effort integrals (3)."""
+        return self.layout.n_state + 5
 
     def tag(self) -> str:
         return f"surrogate-{self.model_options().tag()}-{'-'.join(self.variables)}"
 
 
 def _parameters_of(p_fixed: ca.SX, z: ca.SX, spec: SurrogateSpec) -> ca.SX:
-    """The parameter vector with the decision variables exp(z) in place (ESO gains follow)."""
-    entries = [p_fixed[j] for j in range(N_PARAM)]
+    """The parameter vector with the decision variables exp(z) in place; the components'
+    constants (e.g. discrete ESO gains) are recomputed from them."""
+    layout = spec.layout
+    vec = layout.parameter_vector
+    entries = [p_fixed[j] for j in range(layout.n_param)]
     for i, name in enumerate(spec.variables):
-        for entry in VARIABLE_ENTRIES[name]:
-            entries[_IDX[entry]] = ca.exp(z[i])
-    if "omega_o" in spec.variables:
-        w, ts = sp.symbols("w t", positive=True)
-        l1, l2 = to_casadi(eso_gains_discrete(w, ts),
-                           {w: entries[_IDX["omega_o"]], ts: entries[_IDX["sample_time"]]})
-        entries[_IDX["eso_l1"]], entries[_IDX["eso_l2"]] = l1, l2
+        for slot in layout.slots:
+            if slot.parameter.name == name:
+                entries[vec.index(slot.symbol)] = ca.exp(z[i])
+    mapping = {sym: entries[j] for j, sym in enumerate(vec)}
+    for sym, definition in layout.constant_definitions().items():
+        entries[vec.index(sym)] = to_casadi([definition], mapping)[0]
     return ca.vertcat(*entries)
 
 
 def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.SX) -> ca.SX:
-    """One surrogate sample as SX: controller (smooth valves), costs, RK4 substeps."""
-    z = CasadiSymbols()
+    """One surrogate sample as SX: controller (smoothed laws), costs, RK4 substeps."""
+    layout = spec.layout
+    z = CasadiSymbols(layout)
     mapping = dict(z.mapping)
     for k, sym in enumerate(S.SURROGATE_WIDTHS):
         mapping[sym] = q[k]
     # The controller sample and the costs are written in sympy (the one symbolic source).
     m_prev = sp.symbols("m1_prev m2_prev", real=True)
-    e = controller_sample(spec.controller, spec.eso_input, spec.impedance_form, valve="smooth")
+    e = controller_sample(layout, spec.eso_input, spec.impedance_form, flavour="smooth")
     prog = e.program
     tracking = prog.let("cost_tracking", smooth_abs(S.x - S.x_d, S.error_width) * S.T_s)
     variation = prog.let("cost_variation", smooth_abs(e.mode1 - m_prev[0], S.tv_width)
                          + smooth_abs(e.mode2 - m_prev[1], S.tv_width))
     effort = prog.let("cost_effort", (smooth_abs(e.u1, S.effort_width)
                                       + smooth_abs(e.u2, S.effort_width)) * S.T_s)
-    mapping.update({sym: Xs[10 + k] for k, sym in enumerate(m_prev)})
-    s, c = Xs[0:4], Xs[4:10]
+    nx, nc = layout.n_state, len(layout.component_state)
+    mapping.update({sym: Xs[nx + k] for k, sym in enumerate(m_prev)})
+    s, c = Xs[0:4], Xs[4:nx]
     mapping.update({sym: s[i] for i, sym in enumerate(S.PLANT_STATE)})
-    mapping.update({sym: c[i] for i, sym in enumerate(S.CONTROLLER_STATE)})
+    mapping.update({sym: c[i] for i, sym in enumerate(layout.component_state)})
     mapping.update({sym: w[i] for i, sym in enumerate(S.SAMPLE_INPUT)})
-    mapping.update({sym: p[i] for i, sym in enumerate(S.PARAMETER_VECTOR)})
-    out = program_to_casadi(prog, [*e.controller_state, e.mode1, e.mode2, tracking, variation,
+    mapping.update({sym: p[i] for i, sym in enumerate(layout.parameter_vector)})
+    out = program_to_casadi(prog, [*e.component_state, e.mode1, e.mode2, tracking, variation,
                                    effort], mapping)
-    c_next, modes = ca.vertcat(*out[:6]), ca.vertcat(*out[6:8])
-    h = p[_IDX["sample_time"]] / spec.substeps
-    s_next = s
-    for _ in range(spec.substeps):
-        s_next = rk4_substep(s_next, modes, w[3:5], p, h)
-    costs = Xs[12:15] + ca.vertcat(*out[8:11])
+    c_next = ca.vertcat(*out[:nc]) if nc else ca.SX(0, 1)
+    modes = ca.vertcat(*out[nc:nc + 2])
+    t_s = p[layout.parameter_vector.index(S.T_s)]
+    s_next = integrate_sample(s, modes, w[3:6], p, t_s, spec.substeps)
+    costs = Xs[nx + 2:nx + 5] + ca.vertcat(*out[nc + 2:nc + 5])
     return ca.vertcat(s_next, c_next, modes, costs)
 
 
@@ -130,14 +141,14 @@ def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.
 def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
     """``n`` surrogate samples with forward sensitivities to the decision variables.
 
-    ``chunk(Y0[N_STATE (1 + nz)], W[5 x n], p_fixed[NP], z[nz], q[4]) -> Y_end``, with
-    Y = (Xs, vec(dXs/dz)).
+    ``chunk(Y0[NS (1 + nz)], W[6 x n], p_fixed[NP], z[nz], q[5]) -> Y_end``, with
+    Y = (Xs, vec(dXs/dz)) and NS = ``spec.n_state``.
     """
-    nz = len(spec.variables)
-    Xs = ca.SX.sym("Xs", N_STATE)
-    Sm = ca.SX.sym("S", N_STATE, nz)
-    w, p_fixed = ca.SX.sym("w", 5), ca.SX.sym("p", N_PARAM)
-    zs, q = ca.SX.sym("z", nz), ca.SX.sym("q", 4)
+    nz, ns, n_param = len(spec.variables), spec.n_state, spec.layout.n_param
+    Xs = ca.SX.sym("Xs", ns)
+    Sm = ca.SX.sym("S", ns, nz)
+    w, p_fixed = ca.SX.sym("w", N_INPUT), ca.SX.sym("p", n_param)
+    zs, q = ca.SX.sym("z", nz), ca.SX.sym("q", N_WIDTHS)
     nxt = _step_expressions(spec, Xs, w, _parameters_of(p_fixed, zs, spec), q)
     seeds = ca.vertcat(Sm, ca.SX.eye(nz))
     s_next = ca.jtimes(nxt, ca.vertcat(Xs, zs), seeds)  # forward mode: nz directions
@@ -145,8 +156,8 @@ def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
     step = ca.Function("surrogate_step", [Y, w, p_fixed, zs, q],
                        [ca.cse(ca.vertcat(nxt, ca.vec(s_next)))])
     acc = step.mapaccum("surrogate_acc", n, [0], [0])
-    Y0, Wm = ca.MX.sym("Y0", Y.shape[0]), ca.MX.sym("W", 5, n)
-    pm, zm, qm = ca.MX.sym("p", N_PARAM), ca.MX.sym("z", nz), ca.MX.sym("q", 4)
+    Y0, Wm = ca.MX.sym("Y0", Y.shape[0]), ca.MX.sym("W", N_INPUT, n)
+    pm, zm, qm = ca.MX.sym("p", n_param), ca.MX.sym("z", nz), ca.MX.sym("q", N_WIDTHS)
     Ys = acc(Y0, Wm, ca.repmat(pm, 1, n), ca.repmat(zm, 1, n), ca.repmat(qm, 1, n))
     name = f"pneumodel_{spec.tag().replace('-', '_')}_{n}"
     return ca.Function(name, [Y0, Wm, pm, zm, qm], [Ys[:, -1]], ["Y0", "W", "p", "z", "q"],
@@ -169,12 +180,12 @@ class Surrogate:
     Parameters
     ----------
     spec : structure (controller, decision variables, model options).
-    scenarios : scenario names; ``horizon`` [s] truncates them.
+    scenarios : scenario names, files or Scenarios; ``horizon`` [s] truncates them.
     preset : base configuration (default: thesis); ``fixed`` gains override its gains.
     chunk : samples per compiled call.
     """
 
-    def __init__(self, spec: SurrogateSpec, scenarios: tuple[str, ...],
+    def __init__(self, spec: SurrogateSpec, scenarios: tuple,
                  horizon: float | None = None, preset: Preset | None = None,
                  fixed: dict | None = None, sample_time: float | None = None,
                  chunk: int = 2000) -> None:
@@ -186,15 +197,16 @@ class Surrogate:
             settings["sample_time"] = sample_time
         self.scenarios: list[Scenario] = []
         self._inputs = []
+        layout = spec.layout
         for name in scenarios:
             sc = get_scenario(name)
             if horizon is not None:
                 sc = replace(sc, duration=min(horizon, sc.duration))
-            cfg = base.with_overrides(spec.controller, dict(sc.parameter_overrides), fixed,
-                                      settings)
-            p = parameter_vector(cfg.parameters, cfg.gains[spec.controller], cfg.simulation, sc)
+            cfg = base.with_overrides(spec.controller, sc.plant_overrides(), fixed, settings)
+            p = parameter_vector(layout, cfg.parameters, cfg.gains[spec.controller].as_dict(),
+                                 cfg.simulation, sc)
             self.scenarios.append(sc)
-            self._inputs.append((cfg, p, initial_state(cfg.parameters, sc)))
+            self._inputs.append((cfg, p, initial_state(layout, cfg.parameters, sc)))
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
         built = build(fn, model_fingerprint(spec.model_options()) + spec.tag())
@@ -208,11 +220,10 @@ class Surrogate:
         self.threads = max(1, min(len(self.scenarios), os.cpu_count() or 1)) \
             if built.path else 1
 
-    def evaluate(self, z: np.ndarray, widths: tuple[float, float, float, float]
-                 ) -> list[SurrogateMetrics]:
+    def evaluate(self, z: np.ndarray, widths: tuple[float, ...]) -> list[SurrogateMetrics]:
         """Surrogate metrics and gradients per scenario at decision vector ``z`` (log gains).
 
-        ``widths`` = (valve [kg/s], error [m], total variation [-], effort [kg/s]).
+        ``widths`` = (valve [kg/s], error [m], total variation [-], effort [kg/s], law [-]).
         """
         z = np.asarray(z, dtype=float)
         q = np.asarray(widths, dtype=float)
@@ -225,11 +236,11 @@ class Surrogate:
 
     def _rollout(self, i: int, z: np.ndarray, q: np.ndarray) -> SurrogateMetrics:
         """Surrogate metrics and gradients of scenario ``i`` (its own compiled caller)."""
-        nz = len(self.spec.variables)
+        nz, ns, nx = len(self.spec.variables), self.spec.n_state, self.spec.layout.n_state
         sc, (cfg, p, x0), fn = self.scenarios[i], self._inputs[i], self._callers[i]
         ts = cfg.simulation.sample_time
         n = int(round(sc.duration / ts))
-        Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(N_STATE * nz)])
+        Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(ns * nz)])
         for k0 in range(0, n, self.chunk):
             t = (k0 + np.arange(self.chunk)) * ts
             W = sample_inputs(sc, t)
@@ -241,11 +252,12 @@ class Surrogate:
                 t_end = (k0 + self.chunk) * ts
                 raise FloatingPointError(f"surrogate diverged before t = {t_end:g} s")
         duration = n * ts
-        Sz = Y[N_STATE:].reshape(nz, N_STATE).T  # column-major vec -> N_STATE x nz
-        grad = {"iae_position_m_s": Sz[12], "switches_per_second": Sz[13] / (2 * duration),
-                "control_effort": Sz[14]}
-        return SurrogateMetrics(Y[12], Y[13] / (2 * duration), Y[14],
-                                {k: v.copy() for k, v in grad.items()})
+        Sz = Y[ns:].reshape(nz, ns).T  # column-major vec -> ns x nz
+        k = nx + 2  # the three accumulated costs follow the state and the valve openings
+        grad = {"iae_position_m_s": Sz[k], "switches_per_second": Sz[k + 1] / (2 * duration),
+                "control_effort": Sz[k + 2]}
+        return SurrogateMetrics(Y[k], Y[k + 1] / (2 * duration), Y[k + 2],
+                                {key: v.copy() for key, v in grad.items()})
 
     def _tail(self, Y, W, p, z, q, n_left):
         """Run the last, partial chunk sample by sample through the VM step (rarely large)."""

@@ -1,0 +1,82 @@
+r"""The plant step that the explicit RK4 scheme needs: a stability bound from the model.
+
+The stiffest mode of the plant is a chamber's pressure with its valve open, in the flow law's
+linear segment near pressure ratio 1, at the smallest chamber volume the stroke allows. There
+(21) and (24) give dP/dt = (kRT / V) q(P) with
+
+.. math::
+
+    \left|\frac{\partial q}{\partial P}\right| = \frac{C_f A_v}{\sqrt{T}}
+        \frac{\psi_{lin}}{1 - r_{lin}}, \qquad
+    \lambda_{max} = \frac{k R T}{V_{min}} \frac{C_f A_v}{\sqrt{T}} \frac{\psi_{lin}}{1 - r_{lin}},
+    \qquad V_{min} = \min(A_1, A_2)\, x_{inact}
+
+(the slope is the same for charging and exhausting, independent of the pressures). Classical
+RK4 is stable on the negative real axis for h lambda <= 2.785; with a 10 % margin the plant
+step must satisfy
+
+    h <= h_max = 2.5 / lambda_max.
+
+For the thesis preset lambda_max = 8.6e8 1/s, h_max = 2.9 ns: the thesis scheme (h = 0.5 us)
+is stable only where V > 2.9e-6 m^3 (chamber 1: x > 9 mm), which the thesis scenarios respect
+(x >= 10 mm) but an end stop does not. When ``substeps`` is not given it is chosen as
+ceil(T_s / h_max); an explicit choice with a larger step gets a note.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..parameters import MAX_SUBSTEPS, InputError, Parameters, SimulationSettings
+
+#: RK4's stability limit on the negative real axis (2.785) with a 10 % margin.
+RK4_REAL_AXIS_LIMIT = 2.5
+
+
+@dataclass(frozen=True)
+class StepChoice:
+    """The plant step per controller sample: how many substeps, the bound, and why."""
+
+    substeps: int
+    plant_step: float  # s
+    max_stable_step: float  # s, h_max
+    stiffest_rate: float  # 1/s, lambda_max
+    chosen: str  # "given" or "stability bound"
+    note: str | None  # a warning for an explicit choice beyond the bound, or what was chosen
+
+
+def stiffest_rate(parameters: Parameters) -> float:
+    """lambda_max [1/s]: the largest pressure eigenvalue magnitude (see the module docstring)."""
+    from .inputs import derived_constants
+
+    d = derived_constants(parameters)
+    r_lin = 0.999  # symbols.FLOW_LINEAR_RATIO
+    slope = d["flow_coeff"] * d["psi_lin"] / (1.0 - r_lin)  # kg/(s Pa)
+    v_min = min(d["A1"], d["A2"]) * parameters.x_inact  # m^3
+    return d["kRT"] / v_min * slope
+
+
+def choose_substeps(parameters: Parameters, settings: SimulationSettings) -> StepChoice:
+    """Substeps of ``settings`` (if given) checked against the bound, or chosen from it."""
+    lam = stiffest_rate(parameters)
+    h_max = RK4_REAL_AXIS_LIMIT / lam
+    ts = settings.sample_time
+    if settings.substeps is None:
+        n = max(1, math.ceil(ts / h_max * (1 - 1e-12)))
+        if n > MAX_SUBSTEPS:
+            raise InputError(
+                f"substeps: the stability bound h <= {h_max:.3g} s needs {n} RK4 steps per "
+                f"T_s = {ts:g} s (at most {MAX_SUBSTEPS}); give --substeps explicitly or a "
+                f"shorter --sample-time")
+        note = (f"substeps = {n} chosen from the stability bound h <= 2.5/lambda_max = "
+                f"{h_max:.3g} s (lambda_max = {lam:.3g} 1/s)")
+        return StepChoice(n, ts / n, h_max, lam, "stability bound", note)
+    n = settings.substeps
+    h = ts / n
+    note = None
+    if h > h_max:
+        note = (f"substeps = {n}: plant step {h:.3g} s is above the stability bound "
+                f"{h_max:.3g} s at the smallest chamber volume; the run may go unstable near "
+                f"the end stops (x_inact)")
+    return StepChoice(n, h, h_max, lam, "given", note)

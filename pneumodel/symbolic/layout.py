@@ -1,0 +1,162 @@
+"""Symbols and vector layouts of one closed loop: plant + one controller + one valve driver.
+
+The order of the numeric vectors the generated functions take is fixed here, from the
+component declarations (python-control style: the ordered list of names *is* the layout):
+
+* parameter vector: :data:`~pneumodel.symbolic.symbols.PLANT_VECTOR`, then the controller's
+  parameter slots (two for a per-chamber parameter: ``NAME_1``, ``NAME_2``), the controller's
+  constants, the driver's parameter slots and constants;
+* state vector: plant state (x, v, p1, p2), the controller's states of chamber 1 then
+  chamber 2 (``NAME_1``, ``NAME_2``), then the driver's states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from types import SimpleNamespace
+
+import sympy as sp
+
+from ..components.declare import Controller, Driver, Parameter
+from ..validation import InputError
+from . import symbols as S
+
+
+def _assumptions(p: Parameter) -> dict[str, bool]:
+    # The same assumptions as the symbols had when they were written by hand: sympy may use
+    # them to simplify (|omega_c| = omega_c), so they must hold for every allowed value.
+    b = p.bound
+    if b.lo is not None and b.lo >= 0:
+        return {"positive": True, "real": True} if (b.lo > 0 or b.lo_open) else \
+            {"nonnegative": True, "real": True}
+    return {"real": True}
+
+
+@dataclass(frozen=True)
+class Slot:
+    """One entry of the parameter vector that belongs to a component parameter."""
+
+    symbol: sp.Symbol
+    owner: str  # "controller" or "driver"
+    parameter: Parameter
+    chamber: int | None  # 1 or 2 for a per-chamber parameter
+
+
+class Layout:
+    """Symbols and vector layouts of the loop of ``controller`` with ``driver``.
+
+    Raises
+    ------
+    InputError if a component's parameter, state or constant name collides with a plant
+    symbol or with a name of the other component.
+    """
+
+    def __init__(self, controller: Controller, driver: Driver) -> None:
+        self.controller, self.driver = controller, driver
+        taken = {s.name for s in S.plant_symbols()} | {"mode1_k", "mode2_k"}
+        slots: list[Slot] = []
+        for owner, comp in (("controller", controller), ("driver", driver)):
+            for p in comp.parameters:
+                names = ([(f"{p.name}_{i}", i) for i in (1, 2)] if p.per_chamber
+                         else [(p.name, None)])
+                for sym_name, chamber in names:
+                    if sym_name in taken:
+                        raise InputError(
+                            f"{comp.kind} {comp.name}: parameter {p.name} collides with "
+                            f"another symbol of the loop; rename it")
+                    taken.add(sym_name)
+                    slots.append(Slot(sp.Symbol(sym_name, **_assumptions(p)), owner, p, chamber))
+        self.slots: tuple[Slot, ...] = tuple(slots)
+        constants = []
+        for owner, comp in (("controller", controller), ("driver", driver)):
+            for c in comp.constants:
+                if c.name in taken:
+                    raise InputError(f"{comp.kind} {comp.name}: constant {c.name} collides "
+                                     f"with another symbol of the loop; rename it")
+                taken.add(c.name)
+                constants.append((owner, c, sp.Symbol(c.name, real=True)))
+        self.constants = tuple(constants)
+        states = []
+        for i in (1, 2):
+            for st in controller.states:
+                states.append((st, i, sp.Symbol(f"{st.name}_{i}", real=True)))
+        self.controller_states = tuple(states)
+        self.driver_states = tuple(
+            (st, None, sp.Symbol(f"driver_{st.name}", real=True)) for st in driver.states)
+        for st, _, sym in self.controller_states + self.driver_states:
+            if sym.name in taken:
+                raise InputError(f"state {st.name}: collides with another symbol of the loop; "
+                                 f"rename it")
+            taken.add(sym.name)
+
+    # -- vectors ---------------------------------------------------------------------------
+
+    @cached_property
+    def parameter_vector(self) -> tuple[sp.Symbol, ...]:
+        """Order of the numeric parameter vector of every generated function of this loop."""
+        return (S.PLANT_VECTOR + tuple(s.symbol for s in self.slots)
+                + tuple(sym for _, _, sym in self.constants))
+
+    @cached_property
+    def component_state(self) -> tuple[sp.Symbol, ...]:
+        """Controller states (chamber 1, then 2), then driver states."""
+        return tuple(sym for _, _, sym in self.controller_states + self.driver_states)
+
+    @property
+    def n_param(self) -> int:
+        return len(self.parameter_vector)
+
+    @property
+    def n_state(self) -> int:
+        """Length of the loop state: plant (4) + component states."""
+        return 4 + len(self.component_state)
+
+    @cached_property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in S.PLANT_STATE + self.component_state)
+
+    @cached_property
+    def record_names(self) -> tuple[str, ...]:
+        """Rows of the per-sample record: plant state, reference, impedance module, u, modes,
+        then every component state after the sample."""
+        return ("x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1", "u2", "mode1",
+                "mode2", *(s.name for s in self.component_state))
+
+    def declared_symbols(self) -> set[sp.Symbol]:
+        """Every symbol an expression of this loop may contain."""
+        return S.plant_symbols() | set(self.parameter_vector) | set(self.component_state)
+
+    # -- namespaces handed to the laws -------------------------------------------------------
+
+    def parameter_namespace(self, owner: str, chamber: int) -> SimpleNamespace:
+        """Parameter and constant symbols of ``owner`` by name (chamber's slot if per chamber)."""
+        ns = {}
+        for s in self.slots:
+            if s.owner == owner and s.chamber in (None, chamber):
+                ns[s.parameter.name] = s.symbol
+        for o, c, sym in self.constants:
+            if o == owner:
+                ns[c.name] = sym
+        return SimpleNamespace(**ns)
+
+    def constant_namespace(self, owner: str) -> SimpleNamespace:
+        """Parameter symbols of ``owner`` for a :class:`Constant` (chamber 1's slot)."""
+        return SimpleNamespace(**{s.parameter.name: s.symbol for s in self.slots
+                                  if s.owner == owner and s.chamber in (None, 1)})
+
+    def constant_definitions(self) -> dict[sp.Symbol, sp.Expr]:
+        """Constant symbol -> its expression in the parameter slots and T_s."""
+        return {sym: sp.sympify(c.expression(self.constant_namespace(o), S.T_s))
+                for o, c, sym in self.constants}
+
+    def state_namespace(self, chamber: int | None) -> SimpleNamespace:
+        """State symbols of the controller in ``chamber`` (None: the driver's), by name."""
+        group = self.driver_states if chamber is None else self.controller_states
+        return SimpleNamespace(**{st.name: sym for st, i, sym in group if i == chamber})
+
+    def fingerprint_parts(self) -> list[str]:
+        """What identifies this layout in a model hash."""
+        # The name, not the origin: the same plugin file copied elsewhere is the same model
+        # (its law's expressions are hashed with the rest of the program).
+        return [f"{c.kind}={c.name}" for c in (self.controller, self.driver)]
