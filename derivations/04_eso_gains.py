@@ -5,8 +5,9 @@ import sympy as sp
 from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq, run_as_script
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.controllers import eso_gains_continuous, eso_gains_discrete, eso_update
+from pneumodel.symbolic.layout import gain_symbols
 
-w, Ts = S.omega_o, S.T_s
+w, Ts = gain_symbols("adrc").omega_o, S.T_s
 s_, z_ = sp.symbols("s z")
 l1, l2 = sp.symbols("l_1 l_2", real=True)
 b = sp.Symbol("b", positive=True)

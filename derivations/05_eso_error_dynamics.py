@@ -3,10 +3,11 @@
 import sympy as sp
 
 from pneumodel.derive import Check, Derivation, check_equal, check_matrix_equal, eq, run_as_script
-from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.controllers import adrc_law, eso_gains_continuous
+from pneumodel.symbolic.layout import gain_symbols
 
-w_o, w_c = S.omega_o, S.omega_c
+_g = gain_symbols("adrc")
+w_o, w_c = _g.omega_o, _g.omega_c
 lam = sp.Symbol("lambda")
 NAMES = {w_o: r"\omega_o", w_c: r"\omega_c"}
 

@@ -6,11 +6,13 @@ from pneumodel.derive import Check, Derivation, check_equal, eq, run_as_script
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.closed_loop import controller_sample
 from pneumodel.symbolic.controllers import sat, smc_law, smc_terms
+from pneumodel.symbolic.layout import gain_symbols, layout_of
 from pneumodel.symbolic.plant import pressure_rate
 
 P = S.P
 k, L, x_inact = P["k_gas"], P["stroke"], P["x_inact"]
-eta, phi, p_avg, kRT = S.eta, S.phi, S.p_avg, S.kRT
+_g = gain_symbols("smc")
+eta, phi, p_avg, kRT = _g.eta, _g.phi, S.p_avg, S.kRT
 D = S.DERIVED_DEFINITIONS
 
 p = sp.Symbol("P", positive=True)                     # chamber pressure
@@ -170,7 +172,7 @@ def derive() -> Derivation:
             V_dot, bound))
 
     # --- the two chambers in the closed loop -----------------------------------------------------
-    sample = controller_sample("smc")
+    sample = controller_sample(layout_of("smc"))
     assigned = dict((sym.name, expr) for sym, expr in sample.program.assignments)
     V1 = S.A1 * (S.x + x_inact)
     V2 = S.A2 * (L - S.x + x_inact)

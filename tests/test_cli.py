@@ -63,7 +63,7 @@ def test_gain_and_param_overrides_reach_the_run(tmp_path):
     out = tmp_path / "o"
     code = main(["simulate", "--controller", "eso-smc", "--scenario", "free", "--out", str(out),
                  "--gain", "p_esmc=2e5", "--gain", "valve_threshold=0.01",
-                 "--param", "beta=60", "--sample-time", "2e-6"])
+                 "--param", "beta=60", "--sample-time", "2e-6", "--substeps", "4"])
     assert code == 0
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["gains"]["p_esmc"] == 2e5 and doc["gains"]["valve_threshold"] == 0.01
@@ -74,8 +74,8 @@ def test_gain_and_param_overrides_reach_the_run(tmp_path):
 @pytest.mark.parametrize(
     ("args", "fragment"),
     [
-        (["--controller", "pid", "--scenario", "free"], "invalid choice: 'pid'"),
-        (["--controller", "adrc", "--scenario", "moon"], "invalid choice: 'moon'"),
+        (["--controller", "pd", "--scenario", "free"], "controller: 'pd' is unknown; allowed: "),
+        (["--controller", "adrc", "--scenario", "moon"], "scenario: 'moon' is unknown"),
         (["--controller", "adrc", "--scenario", "free", "--gain", "phi=1"],
          "--gain phi: not a gain of adrc"),
         (["--controller", "smc", "--scenario", "free", "--gain", "eta=-1"],
@@ -83,7 +83,16 @@ def test_gain_and_param_overrides_reach_the_run(tmp_path):
         (["--controller", "smc", "--scenario", "free", "--param", "p_supply=1e5"],
          "p_supply = 100000: allowed range (p_atm = 101352, inf) Pa"),
         (["--controller", "smc", "--scenario", "free", "--param", "d_rod=0.02"], "d_rod = 0.02"),
-        (["--controller", "smc", "--scenario", "free", "--param", "x_obj=0.3"], "x_obj = 0.3"),
+        (["--controller", "smc", "--scenario", "contact", "--param", "x_obj=0.3"],
+         "x_obj = 0.3: allowed range (0, stroke = 0.15) m"),
+        (["--controller", "smc", "--scenario", "free", "--param", "stroke=0.09"],
+         "reference.positions[0] = 0.1: allowed range [0, stroke = 0.09] m"),
+        (["--controller", "smc", "--scenario", "free", "--sample-time", "-1e-6"],
+         "sample_time = -1e-06: allowed range (0, 0.01] s"),
+        (["--controller", "adrc", "--scenario", "free", "--gain", "b_hat=b_max"],
+         "adrc.b_hat: 'b_max' is not a number or one of b_min"),
+        (["--controller", "adrc", "--scenario", "free", "--driver", "pwm9"],
+         "driver: 'pwm9' is unknown"),
         (["--controller", "smc", "--scenario", "free", "--param", "mass=nan"], "mass = nan"),
         (["--controller", "smc", "--scenario", "free", "--param", "mass=abc"],
          "--param mass: 'abc' is not a number"),
@@ -94,9 +103,8 @@ def test_gain_and_param_overrides_reach_the_run(tmp_path):
 )
 def test_bad_input_one_line_exit_2_no_files(tmp_path, capsys, args, fragment):
     out = tmp_path / "never"
-    with pytest.raises(SystemExit) if "invalid choice" in fragment else _no_raise():
-        code = main(["simulate", *args, "--out", str(out)])
-        assert code == 2
+    code = main(["simulate", *args, "--out", str(out)])
+    assert code == 2
     err = capsys.readouterr().err
     assert fragment in err
     assert err.count("\n") == 1
@@ -115,10 +123,12 @@ def test_malformed_preset_exit_2(tmp_path, capsys):
 def test_diverging_run_reports_time_and_state_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "never"
     # At T_s = 100 us two RK4 steps cannot follow the 80 mm orifice: the pressure goes negative.
+    # An explicit step far beyond the stability bound is allowed, with a note saying so.
     assert main(["simulate", "--controller", "adrc", "--scenario", "free", "--sample-time",
-                 "1e-4", "--out", str(out)]) == 1
+                 "1e-4", "--substeps", "2", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "simulation failed at t = " in err and "p1=" in err and "x=" in err
+    assert "above the stability bound 2.9e-09 s" in err
     assert not out.exists()
 
 
@@ -126,14 +136,6 @@ def test_python_m_entry_point():
     proc = subprocess.run([sys.executable, "-m", "pneumodel", "--version"],
                           capture_output=True, text=True, check=True)
     assert proc.stdout.startswith("pneumodel ") and "casadi" in proc.stdout
-
-
-class _no_raise:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_committed_record_is_current_and_derive_leaves_it_unchanged(tmp_path, capsys):
@@ -152,11 +154,16 @@ def test_committed_record_is_current_and_derive_leaves_it_unchanged(tmp_path, ca
 def test_derive_builds_and_then_reuses_the_compiled_loops(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("PNEUMODEL_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)
+    from pneumodel.components import controllers
+
+    n = len(controllers())
     assert main(["derive"]) == 0
-    first = capsys.readouterr().out
+    captured = capsys.readouterr()
+    first = captured.out
+    assert captured.err.count("pneumodel: compiling pneumodel_") == n  # said before gcc runs
     assert main(["derive"]) == 0
     second = capsys.readouterr().out
-    assert first.count("compiled") >= 3 and second.count("from cache") == 3
+    assert first.count(" compiled ") == n and second.count("from cache") == n
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ import sympy as sp
 
 from pneumodel.derive import Derivation, check_equal, render_record, run_derivations
 from pneumodel.symbolic import symbols as S
+from pneumodel.symbolic.layout import gain_symbols
 from pneumodel.symbolic.controllers import eso_gains_discrete
 from pneumodel.symbolic.impedance import desired_force
 from pneumodel.symbolic.plant import pressure_rate
@@ -87,8 +88,8 @@ def test_check_fails_for_wrong_load_sign_and_wrong_gain():
     printed = desired_force(x, v, f_l, S.x_d, S.v_d, S.a_d, form="printed")
     passive = desired_force(x, v, f_l, S.x_d, S.v_d, S.a_d, form="passive")
     assert not check_equal("forms differ", printed, passive).passed
-    beta = sp.exp(-S.omega_o * S.T_s)
-    l1, l2 = eso_gains_discrete(S.omega_o, S.T_s)
+    beta = sp.exp(-gain_symbols("adrc").omega_o * S.T_s)
+    l1, l2 = eso_gains_discrete(gain_symbols("adrc").omega_o, S.T_s)
     assert check_equal("l2", (1 - beta) ** 2 / S.T_s, l2).passed
     assert not check_equal("l2 without the square", (1 - beta) / S.T_s, l2).passed
     assert not check_equal("l1 with beta instead of beta^2", 1 - beta, l1).passed

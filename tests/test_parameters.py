@@ -6,10 +6,11 @@ import math
 
 import pytest
 
+from pneumodel.codegen.functions import layout_of
 from pneumodel.parameters import InputError, load_preset
 from pneumodel.simulation.inputs import derived_constants, parameter_vector, zero_force_pressures
+from pneumodel.simulation.runner import prepare
 from pneumodel.simulation.scenarios import SCENARIOS
-from pneumodel.symbolic import symbols as S
 
 PRESET = load_preset()
 
@@ -46,14 +47,18 @@ def test_thesis_gains():
 
 
 def test_parameter_vector_layout_and_b_min_per_chamber():
-    vec = parameter_vector(PRESET.parameters, PRESET.gains["adrc"], PRESET.simulation,
-                           SCENARIOS["contact"])
-    assert vec.shape == (len(S.PARAMETER_VECTOR),)
-    idx = {s.name: i for i, s in enumerate(S.PARAMETER_VECTOR)}
+    layout = layout_of("adrc")
+    vec = parameter_vector(layout, PRESET.parameters, PRESET.gains["adrc"].as_dict(),
+                           PRESET.simulation, SCENARIOS["contact"])
+    assert vec.shape == (len(layout.parameter_vector),)
+    idx = {s.name: i for i, s in enumerate(layout.parameter_vector)}
     d = derived_constants(PRESET.parameters)
-    assert vec[idx["b_hat1"]] == d["b_min1"] and vec[idx["b_hat2"]] == d["b_min2"]
+    assert vec[idx["b_hat_1"]] == d["b_min1"] and vec[idx["b_hat_2"]] == d["b_min2"]
     assert vec[idx["wall_on"]] == 1.0
-    assert math.isnan(vec[idx["eta"]])  # not an ADRC gain: NaN so any use would show
+    assert "eta" not in idx  # another controller's gain has no slot in ADRC's loop
+    beta = math.exp(-2.5e5 * 1e-6)  # discrete ESO gains, a constant of the ADRC declaration
+    assert vec[idx["eso_l1"]] == pytest.approx(1 - beta**2, rel=1e-15)
+    assert vec[idx["eso_l2"]] == pytest.approx((1 - beta) ** 2 / 1e-6, rel=1e-15)
 
 
 @pytest.mark.parametrize(
@@ -63,11 +68,12 @@ def test_parameter_vector_layout_and_b_min_per_chamber():
         ({"mass": float("inf")}, {}, "mass = inf"),
         ({"p_supply": 9e4}, {}, "p_supply = 90000: allowed range (p_atm = 101352, inf) Pa"),
         ({"d_rod": 0.02}, {}, "d_rod = 0.02: allowed range [0, d_piston = 0.02) m"),
-        ({"x_obj": 0.15}, {}, "x_obj = 0.15: allowed range (0, stroke = 0.15) m"),
+        ({"p_sum": 2e6}, {}, "p_sum = 2e+06: allowed range [2 p_atm = 202704, "
+                             "2 p_supply = 1.51685e+06] Pa"),
         ({"c_f": 1.5}, {}, "c_f = 1.5: allowed range (0, 1]"),
         ({"k_gas": 1.0}, {}, "k_gas = 1: allowed range (1, inf)"),
         ({"nope": 1.0}, {}, "--param nope: unknown parameter"),
-        ({}, {"eta": 1.0}, "--gain eta: not a gain of adrc (it belongs to smc, eso-smc)"),
+        ({}, {"eta": 1.0}, "--gain eta: not a gain of adrc (it belongs to eso-smc, smc"),
         ({}, {"omega_c": 0.0}, "adrc.omega_c = 0: allowed range (0, inf) rad/s"),
         ({}, {"valve_threshold": -1.0}, "adrc.valve_threshold = -1: allowed range [0, inf) kg/s"),
     ],
@@ -84,8 +90,28 @@ def test_bad_settings_and_controller():
         PRESET.with_overrides("smc", simulation={"sample_time": 0.0})
     with pytest.raises(InputError, match="substeps = 2.5: must be an integer"):
         PRESET.with_overrides("smc", simulation={"substeps": 2.5})
-    with pytest.raises(InputError, match="controller: 'pid' is unknown"):
-        PRESET.with_overrides("pid")
+    with pytest.raises(InputError, match="controller: 'pd' is unknown"):
+        PRESET.with_overrides("pd")
+
+
+def test_wall_position_is_checked_only_with_a_wall():
+    # x_obj is the wall's position: out of the stroke it is an error where a wall exists, and
+    # irrelevant in free motion (a shorter cylinder must not fail because of it).
+    with pytest.raises(InputError, match=r"x_obj = 0.15: allowed range \(0, stroke = 0.15\) m"):
+        prepare("adrc", "contact", PRESET, params={"x_obj": 0.15})
+    short = {"stroke": 0.12}
+    prepare("adrc", "free", PRESET, params=short)  # the wall at 0.08 m is not used
+    with pytest.raises(InputError, match=r"reference.*allowed range \[0, stroke = 0.09\]"):
+        prepare("adrc", "free", PRESET, params={"stroke": 0.09})  # the 0.10 m step
+
+
+def test_changing_the_sample_time_rechooses_the_plant_step():
+    cfg = PRESET.with_overrides("adrc", simulation={"sample_time": 1e-3})
+    assert cfg.simulation.substeps is None  # chosen from the stability bound when simulated
+    _, _, options, notes = prepare("adrc", "free", PRESET, settings={"sample_time": 1e-5})
+    assert options.substeps == math.ceil(1e-5 / 2.5 * 8.6e8 * (1 - 0.005)) or \
+        options.substeps > 3000
+    assert any("chosen from the stability bound" in n for n in notes)
 
 
 def test_malformed_and_incomplete_presets(tmp_path):
@@ -93,9 +119,33 @@ def test_malformed_and_incomplete_presets(tmp_path):
     bad.write_text("[plant\nmass = 1\n")
     with pytest.raises(InputError, match="malformed TOML"):
         load_preset(bad)
-    partial = tmp_path / "partial.toml"
-    partial.write_text("[plant]\nmass = 0.1\n[impedance]\n[gains]\n")
-    with pytest.raises(InputError, match="parameters: missing"):
-        load_preset(partial)
     with pytest.raises(InputError, match="cannot read"):
         load_preset(tmp_path / "missing.toml")
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[plant]\nmas = 0.1\n")
+    with pytest.raises(InputError, match="parameters: unknown mas"):
+        load_preset(unknown)
+    loop = tmp_path / "loop.toml"
+    loop.write_text('base = "loop.toml"\n[plant]\nmass = 0.2\n')
+    with pytest.raises(InputError, match="makes a cycle"):
+        load_preset(loop)
+    with pytest.raises(InputError, match="unknown key 'plnt'"):
+        (tmp_path / "typo.toml").write_text("[plnt]\nmass = 1\n")
+        load_preset(tmp_path / "typo.toml")
+
+
+def test_partial_presets_layer_on_their_base(tmp_path):
+    """A preset sets only what differs; the rest comes from its base (default: thesis)."""
+    mine = tmp_path / "mine.toml"
+    mine.write_text("[plant]\nmass = 0.5\nstroke = 0.2\n[gains.adrc]\nomega_c = 2e4\n")
+    p = load_preset(mine)
+    assert p.parameters.mass == 0.5 and p.parameters.stroke == 0.2
+    assert p.parameters.d_piston == PRESET.parameters.d_piston  # from the thesis
+    assert p.gains["adrc"]["omega_c"] == 2e4
+    assert p.gains["adrc"]["omega_o"] == 2.5e5  # the rest of the table from the thesis
+    assert p.lineage == ("thesis", str(mine))
+    child = tmp_path / "child.toml"
+    child.write_text('base = "mine.toml"\n[simulation]\nsample_time = 2e-6\n')
+    c = load_preset(child)
+    assert c.parameters.mass == 0.5 and c.simulation.sample_time == 2e-6
+    assert c.lineage == ("thesis", str(mine), str(child))

@@ -28,10 +28,9 @@ from functools import cache
 import casadi as ca
 import sympy as sp
 
-from ..components.registry import get_controller, get_driver
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
-from ..symbolic.layout import Layout
+from ..symbolic.layout import Layout, layout_of
 from ..symbolic.plant import end_stop_projection, plant_rhs
 from ..symbolic.program import Program
 from .sympy_to_casadi import program_to_casadi, to_casadi
@@ -73,16 +72,6 @@ class ModelOptions:
         ``substeps`` overrides theirs."""
         n = settings.substeps if substeps is None else substeps
         return cls(controller, settings.eso_input, settings.impedance_form, n, settings.driver)
-
-
-def layout_of(controller: str, driver: str = "relay") -> Layout:
-    """The :class:`Layout` of a registered controller and driver (cached per declaration)."""
-    return _layout(get_controller(controller), get_driver(driver))
-
-
-@cache
-def _layout(controller, driver) -> Layout:
-    return Layout(controller, driver)
 
 
 class CasadiSymbols:

@@ -13,12 +13,13 @@ component declarations (python-control style: the ordered list of names *is* the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 from types import SimpleNamespace
 
 import sympy as sp
 
 from ..components.declare import Controller, Driver, Parameter
+from ..components.registry import get_controller, get_driver
 from ..validation import InputError
 from . import symbols as S
 
@@ -160,3 +161,22 @@ class Layout:
         # The name, not the origin: the same plugin file copied elsewhere is the same model
         # (its law's expressions are hashed with the rest of the program).
         return [f"{c.kind}={c.name}" for c in (self.controller, self.driver)]
+
+
+def layout_of(controller: str, driver: str = "relay") -> Layout:
+    """The :class:`Layout` of a registered controller and driver (cached per declaration)."""
+    return _layout(get_controller(controller), get_driver(driver))
+
+
+@cache
+def _layout(controller: Controller, driver: Driver) -> Layout:
+    return Layout(controller, driver)
+
+
+def gain_symbols(controller: str, chamber: int = 1, driver: str = "relay") -> SimpleNamespace:
+    """The sympy symbols of ``controller``'s (and the driver's) parameters and constants by
+    name, for chamber ``chamber`` (derivations and tests write equations with them)."""
+    layout = layout_of(controller, driver)
+    ns = vars(layout.parameter_namespace("controller", chamber))
+    ns.update(vars(layout.parameter_namespace("driver", chamber)))
+    return SimpleNamespace(**ns)
