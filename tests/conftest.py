@@ -15,8 +15,8 @@ os.environ["PNEUMODEL_CACHE_DIR"] = _CACHE
 @pytest.fixture(scope="session")
 def thesis_runs():
     """All 3 controllers x 4 scenarios at the thesis preset (compiled), run once per session."""
-    from pneumodel.parameters import CONTROLLERS
+    from pneumodel.report.labels import thesis_controllers
     from pneumodel.simulation.runner import simulate
     from pneumodel.simulation.scenarios import SCENARIOS
 
-    return {(c, s): simulate(c, s) for s in SCENARIOS for c in CONTROLLERS}
+    return {(c, s): simulate(c, s) for s in SCENARIOS for c in thesis_controllers()}

@@ -8,6 +8,9 @@ One symbolic model, three ways to evaluate it:
 (c) the same functions compiled with :func:`pneumodel.codegen.compile.build` and called both
     through ``casadi.external`` and through :class:`~pneumodel.codegen.compile.NativeCaller`.
 
+Every registered controller is checked (with the default valve driver), each in its own
+:class:`~pneumodel.symbolic.layout.Layout` (parameter vector, component states, record).
+
 Tolerance (all comparisons): ``|got - ref| <= RTOL |ref| + ATOL_j`` with ``RTOL = 1e-12`` and,
 per output component j, ``ATOL_j = 1e-12 * max(1, max_k |ref_kj|)`` over the sample points k.
 The absolute part is scaled to the magnitude of that output because several outputs are small
@@ -18,6 +21,7 @@ its large terms. Valve modes are compared exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -29,16 +33,21 @@ import sympy as sp
 
 from pneumodel.codegen.compile import BuildResult, NativeCaller, build
 from pneumodel.codegen.functions import (
-    RECORD_NAMES,
+    N_INPUT,
+    N_PLANT,
+    UNROLL_MAX,
     ModelOptions,
     chunk_function,
     controller_function,
+    layout_of,
     model_fingerprint,
     plant_rhs_function,
+    rk4_substep,
     step_function,
 )
 from pneumodel.codegen.sympy_to_casadi import UnsupportedExpression, to_casadi
-from pneumodel.parameters import CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS, load_preset
+from pneumodel.components import controllers
+from pneumodel.parameters import ESO_INPUTS, IMPEDANCE_FORMS, load_preset
 from pneumodel.simulation.inputs import initial_state, parameter_vector, sample_inputs
 from pneumodel.simulation.scenarios import SCENARIOS
 from pneumodel.symbolic import symbols as S
@@ -51,16 +60,27 @@ ATOL_FACTOR = 1e-12
 DPS = 30
 N_RANDOM = 50
 SEED = 20240601
+CONTROLLERS = tuple(controllers())
 COMBOS = list(itertools.product(CONTROLLERS, ESO_INPUTS, IMPEDANCE_FORMS))
 
 PRESET = load_preset()
-PAR = PRESET.parameters
 SCENARIO = SCENARIOS["contact"]  # wall_on = 1: points with x > x_obj = 0.08 m touch the wall
+# The plant of the contact scenario (its wall's x_obj and k_obj; the thesis preset has the same).
+PAR = dataclasses.replace(PRESET.parameters, **SCENARIO.plant_overrides())
 SUBSTEPS = PRESET.simulation.substeps
+assert SUBSTEPS is not None and SUBSTEPS <= UNROLL_MAX  # the thesis preset sets 2 (inlined)
+#: RK4 substeps per sample beyond UNROLL_MAX: the loop (mapaccum) in the generated code.
+LOOPED = 2 * UNROLL_MAX
 
 
-def _pvec(controller: str) -> np.ndarray:
-    return parameter_vector(PAR, PRESET.gains[controller], PRESET.simulation, SCENARIO)
+def _pvec(controller: str, scenario=SCENARIO) -> np.ndarray:
+    return parameter_vector(layout_of(controller), PAR, PRESET.gains[controller].as_dict(),
+                            PRESET.simulation, scenario)
+
+
+def _plant_p(controller: str = "adrc", scenario=SCENARIO) -> np.ndarray:
+    """The plant part of the parameter vector (what plant_rhs_function takes)."""
+    return _pvec(controller, scenario)[:N_PLANT]
 
 
 # --- the sympy reference ------------------------------------------------------------------------
@@ -103,58 +123,70 @@ def _mp_precision():
 
 def _plant_reference() -> Reference:
     prog = Program()
-    rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog)
+    rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog, S.f_ext)
     return Reference(prog, list(rhs))
 
 
 PLANT_REF = _plant_reference()
 END_STOP_REF = Reference(Program(), list(end_stop_projection(S.x, S.v)))
-CTRL_REF = {combo: None for combo in COMBOS}
+CTRL_REF: dict[tuple[str, str, str], Reference] = {}
+HELD = (S.leak1, S.leak2, S.f_ext)  # the plant's held inputs (plant_rhs_function's inp)
 
 
 def _controller_reference(combo) -> Reference:
-    if CTRL_REF[combo] is None:
-        sample = controller_sample(*combo)
+    if combo not in CTRL_REF:
+        controller, eso_input, form = combo
+        sample = controller_sample(layout_of(controller), eso_input, form)
         CTRL_REF[combo] = Reference(sample.program, sample.outputs())
     return CTRL_REF[combo]
 
 
-def _env(p, s=None, c=None, w=None, modes=None, leak=None) -> dict:
-    env = dict(zip(S.PARAMETER_VECTOR, _mpf(p)))
+def _env(p, s=None, c=None, w=None, modes=None, inp=None, layout=None) -> dict:
+    """Symbol -> mpf; ``p`` is the plant part (layout None) or ``layout``'s whole vector."""
+    vector = S.PLANT_VECTOR if layout is None else layout.parameter_vector
+    assert len(p) == len(vector)
+    env = dict(zip(vector, _mpf(p)))
     if s is not None:
         env.update(zip(S.PLANT_STATE, _mpf(s)))
     if c is not None:
-        env.update(zip(S.CONTROLLER_STATE, _mpf(c)))
+        assert len(c) == len(layout.component_state)
+        env.update(zip(layout.component_state, _mpf(c)))
     if w is not None:
+        assert len(w) == len(S.SAMPLE_INPUT)
         env.update(zip(S.SAMPLE_INPUT, _mpf(w)))
     if modes is not None:
         env.update(zip((S.mode1, S.mode2), _mpf(modes)))
-    if leak is not None:
-        env.update(zip((S.leak1, S.leak2), _mpf(leak)))
+    if inp is not None:
+        env.update(zip(HELD, _mpf(inp)))
     return env
 
 
-def ref_plant(s, modes, leak, p) -> list:
-    return PLANT_REF(_env(p, s=s, modes=modes, leak=leak))
+def ref_plant(s, modes, inp, p_plant) -> list:
+    return PLANT_REF(_env(p_plant, s=s, modes=modes, inp=inp))
 
 
 def ref_controller(combo, s, c, w, p) -> tuple[list, list]:
-    out = _controller_reference(combo)(_env(p, s=s, c=c, w=w))
-    return out[:6], out[6:]
+    """(next component state, rec_ctrl = (p1_d, p2_d, f_load, u1, u2, mode1, mode2))."""
+    layout = layout_of(combo[0])
+    out = _controller_reference(combo)(_env(p, s=s, c=c, w=w, layout=layout))
+    nc = len(layout.component_state)
+    assert len(out) == nc + 7
+    return out[:nc], out[nc:]
 
 
 def ref_step(combo, substeps, X, w, p) -> tuple[list, list]:
     """Controller sample + ``substeps`` RK4 steps with end-stop projection, in mpmath."""
     c_next, rec_ctrl = ref_controller(combo, X[:4], X[4:], w, p)
-    modes, leak = rec_ctrl[5:7], _mpf(w[3:5])
-    env_p = dict(zip(S.PARAMETER_VECTOR, _mpf(p)))
+    modes, inp = rec_ctrl[5:7], _mpf(w[3:6])
+    env_p = dict(zip(S.PLANT_VECTOR, _mpf(p[:N_PLANT])))
     h = env_p[S.T_s] / substeps
     s0 = _mpf(X[:4])
 
     def f(state):
         env = dict(env_p)
         env.update(zip(S.PLANT_STATE, state))
-        env.update({S.mode1: modes[0], S.mode2: modes[1], S.leak1: leak[0], S.leak2: leak[1]})
+        env.update({S.mode1: modes[0], S.mode2: modes[1]})
+        env.update(zip(HELD, inp))
         return PLANT_REF(env)
 
     s = list(s0)
@@ -168,7 +200,8 @@ def ref_step(combo, substeps, X, w, p) -> tuple[list, list]:
         env = dict(env_p)
         env.update({S.x: s[0], S.v: s[1]})
         s[0], s[1] = END_STOP_REF(env)
-    rec = [*s0, mpmath.mpf(float(w[0])), *rec_ctrl[0:7], *rec_ctrl[7:11]]
+    # rec = (x, v, p1, p2, x_d, p1_d, p2_d, f_l, u1, u2, mode1, mode2, *component_state_next)
+    rec = [*s0, mpmath.mpf(float(w[0])), *rec_ctrl, *c_next]
     return [*s, *c_next], rec
 
 
@@ -180,35 +213,51 @@ def _rng(tag: str) -> np.random.Generator:
 
 
 def plant_points(rng: np.random.Generator, n: int = N_RANDOM):
-    """(s, modes, leak) tuples: random physical states plus hand-picked flow-law corners."""
+    """(s, modes, inp) tuples, inp = (leak1, leak2, f_ext): random physical states plus
+    hand-picked flow-law corners."""
     L, pa, ps = PAR.stroke, PAR.p_atm, PAR.p_supply
     pts = []
     for _ in range(n):
         s = [rng.uniform(0.0, L), rng.uniform(-2.0, 2.0),
              rng.uniform(0.9 * pa, 1.1 * ps), rng.uniform(0.9 * pa, 1.1 * ps)]
-        pts.append((s, list(rng.choice([-1.0, 0.0, 1.0], 2)), list(rng.choice([0.0, -2.0], 2))))
+        inp = [*rng.choice([0.0, -2.0], 2), rng.choice([0.0, rng.uniform(-50.0, 50.0)])]
+        pts.append((s, list(rng.choice([-1.0, 0.0, 1.0], 2)), inp))
     # Equal pressures (ratio exactly 1), the linear segment, the subsonic range, choked flow,
     # the wall boundary, v = 0, reverse flow (p > P_s charging, p < P_atm exhausting).
     pts += [
-        ([0.05, 0.0, ps, pa], [1.0, -1.0], [0.0, 0.0]),
-        ([0.09, 0.5, ps * (1 - 4e-4), pa * (1 + 3e-4)], [1.0, -1.0], [0.0, -2.0]),
-        ([PAR.x_obj, -0.3, 0.6 * ps, pa / 0.6], [1.0, -1.0], [-2.0, 0.0]),
-        ([0.1, 1.5, 0.3 * ps, 0.9 * ps], [1.0, -1.0], [0.0, 0.0]),
-        ([0.12, -1.0, 1.05 * ps, 0.95 * pa], [1.0, -1.0], [0.0, 0.0]),
-        ([0.02, 2.0, 4e5, 4e5], [0.0, 0.0], [-2.0, -2.0]),
+        ([0.05, 0.0, ps, pa], [1.0, -1.0], [0.0, 0.0, 0.0]),
+        ([0.09, 0.5, ps * (1 - 4e-4), pa * (1 + 3e-4)], [1.0, -1.0], [0.0, -2.0, 0.0]),
+        ([PAR.x_obj, -0.3, 0.6 * ps, pa / 0.6], [1.0, -1.0], [-2.0, 0.0, 20.0]),
+        ([0.1, 1.5, 0.3 * ps, 0.9 * ps], [1.0, -1.0], [0.0, 0.0, -35.0]),
+        ([0.12, -1.0, 1.05 * ps, 0.95 * pa], [1.0, -1.0], [0.0, 0.0, 0.0]),
+        ([0.02, 2.0, 4e5, 4e5], [0.0, 0.0], [-2.0, -2.0, 10.0]),
     ]
     return pts
 
 
-def controller_points(rng: np.random.Generator, n: int = N_RANDOM):
-    """(s, c, w) tuples with ESO states and references in physical ranges."""
-    L, pa, ps = PAR.stroke, PAR.p_atm, PAR.p_supply
+#: Ranges of random component states by unit (initial "pressure": a chamber pressure).
+_STATE_RANGES = {"Pa": (0.9, 1.1), "Pa/s": (-2e10, 2e10), "kg/s": (-3.0, 3.0)}
+
+
+def _component_state(layout, rng: np.random.Generator) -> list[float]:
+    pa, ps = PAR.p_atm, PAR.p_supply
     out = []
-    for s, _, leak in plant_points(rng, n):
-        c = [rng.uniform(0.9 * pa, 1.1 * ps), rng.uniform(-2e10, 2e10),
-             rng.uniform(0.9 * pa, 1.1 * ps), rng.uniform(-2e10, 2e10),
-             rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0)]
-        w = [rng.uniform(0.0, L), rng.uniform(-1.0, 1.0), rng.uniform(-50.0, 50.0), *leak]
+    for st, _, _ in layout.controller_states + layout.driver_states:
+        if st.initial == "pressure" or st.unit == "Pa":
+            out.append(rng.uniform(0.9 * pa, 1.1 * ps))
+        else:
+            out.append(rng.uniform(*_STATE_RANGES.get(st.unit, (-1.0, 1.0))))
+    return out
+
+
+def controller_points(controller: str, rng: np.random.Generator, n: int = N_RANDOM):
+    """(s, c, w) tuples with component states and references in physical ranges."""
+    layout = layout_of(controller)
+    out = []
+    for s, _, inp in plant_points(rng, n):
+        c = _component_state(layout, rng)
+        w = [rng.uniform(0.0, PAR.stroke), rng.uniform(-1.0, 1.0), rng.uniform(-50.0, 50.0),
+             *inp]
         out.append((s, c, w))
     return out
 
@@ -243,89 +292,136 @@ def _dm(x) -> np.ndarray:
     return np.asarray(x, dtype=float).ravel()
 
 
+def _mode_columns(controller: str) -> tuple[int, int]:
+    """Columns of mode1, mode2 in [*c_next, *rec_ctrl] of the controller function."""
+    nc = len(layout_of(controller).component_state)
+    return nc + 5, nc + 6
+
+
+def _record_modes(options: ModelOptions) -> tuple[int, int]:
+    names = options.layout.record_names
+    return names.index("mode1"), names.index("mode2")
+
+
+# --- the layouts ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_function_signatures_follow_the_layout(controller):
+    """The generated functions take and return vectors of the lengths the layout declares."""
+    layout = layout_of(controller)
+    options = ModelOptions(controller)
+    nc = len(layout.component_state)
+    assert layout.parameter_vector[:N_PLANT] == S.PLANT_VECTOR
+    assert layout.n_state == 4 + nc == len(layout.state_names)
+    assert N_INPUT == len(S.SAMPLE_INPUT) == 6
+    assert _pvec(controller).shape == (layout.n_param,)
+    f = plant_rhs_function()
+    assert [f.size_in(i) for i in range(4)] == [(4, 1), (2, 1), (3, 1), (N_PLANT, 1)]
+    fn = controller_function(options)
+    assert [fn.size_in(i) for i in range(4)] == [(4, 1), (nc, 1), (6, 1), (layout.n_param, 1)]
+    assert [fn.size_out(i) for i in range(2)] == [(nc, 1), (7, 1)]
+    for o in (options, ModelOptions(controller, substeps=LOOPED)):
+        step = step_function(o)
+        assert [step.size_in(i) for i in range(3)] == [
+            (layout.n_state, 1), (6, 1), (layout.n_param, 1)]
+        assert [step.size_out(i) for i in range(2)] == [
+            (layout.n_state, 1), (len(layout.record_names), 1)]
+    assert layout.record_names[len(layout.record_names) - nc:] == tuple(
+        s.name for s in layout.component_state)
+
+
 # --- (a) vs (b): sympy reference vs casadi VM ---------------------------------------------------
 
 
 def test_cached_reference_equals_program_evaluate():
     """The cached evaluator of this module is Program.evaluate, value for value."""
-    p = _pvec("adrc")
+    p = _plant_p()
     rng = _rng("identity")
-    for s, modes, leak in plant_points(rng, 3)[:3]:
-        values = _env(p, s=s, modes=modes, leak=leak)
+    for s, modes, inp in plant_points(rng, 3)[:3]:
+        values = _env(p, s=s, modes=modes, inp=inp)
         assert PLANT_REF(values) == PLANT_REF.program.evaluate(PLANT_REF.outputs, values, "mpmath")
     for combo in (("adrc", "delivered", "printed"), ("smc", "commanded", "passive")):
         ref = _controller_reference(combo)
-        for s, c, w in controller_points(rng, 2)[:2]:
-            values = _env(_pvec(combo[0]), s=s, c=c, w=w)
+        for s, c, w in controller_points(combo[0], rng, 2)[:2]:
+            values = _env(_pvec(combo[0]), s=s, c=c, w=w, layout=layout_of(combo[0]))
             assert ref(values) == ref.program.evaluate(ref.outputs, values, "mpmath")
 
 
 def test_reference_is_high_precision():
     """The reference really runs in mpmath (not float), so it is a 30-digit reference."""
-    s, modes, leak = plant_points(_rng("prec"), 1)[0]
-    out = ref_plant(s, modes, leak, _pvec("adrc"))
+    s, modes, inp = plant_points(_rng("prec"), 1)[0]
+    out = ref_plant(s, modes, inp, _plant_p())
     assert all(isinstance(v, mpmath.mpf) for v in out[1:])
 
 
 def test_math_module_reference_agrees():
     """Program.evaluate with modules="math" (double precision) gives the same numbers."""
-    p = _pvec("adrc")
+    p = _plant_p()
     pts = plant_points(_rng("math"), 5)
     ref, got = [], []
-    for s, modes, leak in pts:
-        ref.append(ref_plant(s, modes, leak, p))
-        values = {**dict(zip(S.PARAMETER_VECTOR, map(float, p))),
+    for s, modes, inp in pts:
+        ref.append(ref_plant(s, modes, inp, p))
+        values = {**dict(zip(S.PLANT_VECTOR, map(float, p))),
                   **dict(zip(S.PLANT_STATE, s)), S.mode1: modes[0], S.mode2: modes[1],
-                  S.leak1: leak[0], S.leak2: leak[1]}
+                  **dict(zip(HELD, inp))}
         got.append(PLANT_REF.program.evaluate(PLANT_REF.outputs, values, modules="math"))
     assert_agree(got, ref, "plant_rhs math vs mpmath")
 
 
 def test_plant_rhs_vm_matches_sympy():
     f = plant_rhs_function()
-    p = _pvec("adrc")
+    p = _plant_p()
     pts = plant_points(_rng("plant"))
     assert sum(s[0] > PAR.x_obj for s, _, _ in pts) >= 10, "too few points in contact"
-    ref = [ref_plant(s, m, lk, p) for s, m, lk in pts]
-    got = [_dm(f(s, m, lk, p)) for s, m, lk in pts]
+    assert sum(inp[2] != 0.0 for _, _, inp in pts) >= 10, "too few points with an f_ext"
+    ref = [ref_plant(s, m, inp, p) for s, m, inp in pts]
+    got = [_dm(f(s, m, inp, p)) for s, m, inp in pts]
     assert_agree(got, ref, "plant_rhs VM")
 
 
-def test_plant_rhs_wall_and_leak_matter():
-    """Guard against a vacuous comparison: the wall term and the leak change the result."""
+def test_plant_rhs_wall_leak_and_load_matter():
+    """Guard against a vacuous comparison: the wall term, the leak and the external force
+    change the result."""
     f = plant_rhs_function()
-    p_wall = _pvec("adrc")
-    p_free = parameter_vector(PAR, PRESET.gains["adrc"], PRESET.simulation, SCENARIOS["free"])
+    p_wall = _plant_p()
+    p_free = _plant_p(scenario=SCENARIOS["free"])
     s = [0.1, 0.0, 4e5, 4e5]
-    a_wall = _dm(f(s, [0, 0], [0, 0], p_wall))[1]
-    a_free = _dm(f(s, [0, 0], [0, 0], p_free))[1]
+    a_wall = _dm(f(s, [0, 0], [0, 0, 0], p_wall))[1]
+    a_free = _dm(f(s, [0, 0], [0, 0, 0], p_free))[1]
     expected = -PAR.k_obj * (0.1 - PAR.x_obj) / PAR.mass
     assert math.isclose(a_wall - a_free, expected, rel_tol=1e-12)
-    dp_leak = _dm(f(s, [0, 0], [-2, 0], p_wall))[2] - _dm(f(s, [0, 0], [0, 0], p_wall))[2]
+    dp_leak = _dm(f(s, [0, 0], [-2, 0, 0], p_wall))[2] - _dm(f(s, [0, 0], [0, 0, 0], p_wall))[2]
     kRT, A1 = PAR.k_gas * PAR.r_gas * PAR.temperature, math.pi * PAR.d_piston**2 / 4
     assert math.isclose(dp_leak, -2 * kRT / (A1 * (0.1 + PAR.x_inact)), rel_tol=1e-12)
+    # An external force of 30 N on the rod (positive opposes extension, like the wall).
+    a_load = _dm(f(s, [0, 0], [0, 0, 30.0], p_free))[1]
+    assert math.isclose(a_load - a_free, -30.0 / PAR.mass, rel_tol=1e-12)
 
 
 @pytest.mark.parametrize("controller,eso_input,form", COMBOS)
 def test_controller_vm_matches_sympy(controller, eso_input, form):
     combo = (controller, eso_input, form)
-    fn = controller_function(*combo)
+    fn = controller_function(ModelOptions(*combo))
     p = _pvec(controller)
-    pts = controller_points(_rng("ctrl" + "".join(combo)))
+    pts = controller_points(controller, _rng("ctrl" + "".join(combo)))
     ref, got = [], []
     for s, c, w in pts:
         c_ref, rec_ref = ref_controller(combo, s, c, w, p)
         c_next, rec = fn(s, c, w, p)
         ref.append([*c_ref, *rec_ref])
         got.append([*_dm(c_next), *_dm(rec)])
-    # rec = (p1_d, p2_d, f_load, u1, u2, mode1, mode2, z...): modes are columns 6 + 5, 6 + 6.
-    assert_agree(got, ref, f"controller {combo} VM", exact_columns=(11, 12))
-    modes = _as_array(ref)[:, 11:13]
+    # [c_next..., p1_d, p2_d, f_load, u1, u2, mode1, mode2]: modes compared exactly.
+    m1, m2 = _mode_columns(controller)
+    assert_agree(got, ref, f"controller {combo} VM", exact_columns=(m1, m2))
+    modes = _as_array(ref)[:, m1:m2 + 1]
     assert {-1.0, 1.0} <= set(modes.ravel()), "the sample points exercise both valve actions"
 
 
 STEP_OPTIONS = [ModelOptions(c, substeps=SUBSTEPS) for c in CONTROLLERS] + [
-    ModelOptions("eso-smc", "delivered", "passive", substeps=3)
+    ModelOptions("eso-smc", "delivered", "passive", substeps=3),
+    # more than UNROLL_MAX substeps: the plant steps run as a loop in the generated code
+    ModelOptions("adrc", "delivered", "printed", substeps=LOOPED),
 ]
 
 
@@ -334,7 +430,7 @@ def test_step_vm_matches_sympy(options):
     combo = (options.controller, options.eso_input, options.impedance_form)
     fn = step_function(options)
     p = _pvec(options.controller)
-    pts = controller_points(_rng("step" + options.tag()), 25)
+    pts = controller_points(options.controller, _rng("step" + options.tag()), 25)
     ref_x, ref_r, got_x, got_r = [], [], [], []
     for s, c, w in pts:
         X = [*s, *c]
@@ -345,8 +441,51 @@ def test_step_vm_matches_sympy(options):
         got_x.append(_dm(xg))
         got_r.append(_dm(rg))
     assert_agree(got_x, ref_x, f"step {options.tag()} X_next")
-    modes = (RECORD_NAMES.index("mode1"), RECORD_NAMES.index("mode2"))
-    assert_agree(got_r, ref_r, f"step {options.tag()} record", exact_columns=modes)
+    assert_agree(got_r, ref_r, f"step {options.tag()} record",
+                 exact_columns=_record_modes(options))
+
+
+def _unrolled_step(options: ModelOptions) -> ca.Function:
+    """The step of ``options`` built by hand: the controller function, then ``substeps`` calls
+    of rk4_substep in SX (every plant step inlined, whatever their number)."""
+    layout = options.layout
+    X = ca.SX.sym("X", layout.n_state)
+    w, p = ca.SX.sym("w", N_INPUT), ca.SX.sym("p", layout.n_param)
+    s, c = X[0:4], X[4:]
+    c_next, rec_ctrl = controller_function(options)(s, c, w, p)
+    h = p[layout.parameter_vector.index(S.T_s)] / options.substeps
+    for _ in range(options.substeps):
+        s = rk4_substep(s, rec_ctrl[5:7], w[3:6], p, h)
+    rec = ca.vertcat(X[0:4], w[0], rec_ctrl, c_next)
+    return ca.Function("unrolled", [X, w, p], [ca.vertcat(s, c_next), rec])
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_looped_substeps_equal_unrolled_rk4(controller):
+    """step_function with more than UNROLL_MAX substeps (a mapaccum loop) is the same scheme as
+    ``substeps`` unrolled RK4 steps with end-stop projection, to round-off."""
+    options = ModelOptions(controller, substeps=LOOPED)
+    assert options.substeps > UNROLL_MAX
+    looped = step_function(options)
+    assert looped.class_name() == "MXFunction", "more than UNROLL_MAX substeps run as a loop"
+    unrolled = _unrolled_step(options)
+    p = _pvec(controller)
+    pts = controller_points(controller, _rng("loop" + controller), 30)
+    got_x, got_r, ref_x, ref_r = [], [], [], []
+    for s, c, w in pts:
+        X = [*s, *c]
+        a_x, a_r = looped(X, w, p)
+        b_x, b_r = unrolled(X, w, p)
+        got_x.append(_dm(a_x))
+        got_r.append(_dm(a_r))
+        ref_x.append(_dm(b_x))
+        ref_r.append(_dm(b_r))
+    assert_agree(got_x, ref_x, f"looped vs unrolled {controller} X_next")
+    assert_agree(got_r, ref_r, f"looped vs unrolled {controller} record",
+                 exact_columns=_record_modes(options))
+    # Non-vacuous: the substeps move the pressures (by more than 1 Pa somewhere).
+    moved = np.array(ref_x)[:, 2:4] - np.array([s[2:4] for s, _, _ in pts])
+    assert np.max(np.abs(moved)) > 1.0
 
 
 # --- (b) vs (c): compiled ------------------------------------------------------------------------
@@ -358,7 +497,8 @@ def compiled(tmp_path_factory):
     cache = tmp_path_factory.mktemp("pneumodel-cache")
     fns = {"plant": (plant_rhs_function(), model_fingerprint(ModelOptions("adrc")) + "/plant")}
     for combo in COMBOS:
-        fns[combo] = (controller_function(*combo), model_fingerprint(ModelOptions(*combo)))
+        options = ModelOptions(*combo)
+        fns[combo] = (controller_function(options), model_fingerprint(options))
     for o in STEP_OPTIONS:
         fns[o] = (step_function(o), model_fingerprint(o))
     with pytest.MonkeyPatch.context() as mp:
@@ -394,15 +534,15 @@ def _three_ways(compiled, key, inputs):
 
 @pytest.mark.codegen
 def test_plant_rhs_compiled_matches_vm_and_sympy(compiled):
-    p = _pvec("adrc")
+    p = _plant_p()
     pts = plant_points(_rng("plant"))
     vm, ext, nat, ref = [], [], [], []
-    for s, m, lk in pts:
-        a, b, c = _three_ways(compiled, "plant", (s, m, lk, p))
+    for s, m, inp in pts:
+        a, b, c = _three_ways(compiled, "plant", (s, m, inp, p))
         vm.append(a)
         ext.append(b)
         nat.append(c)
-        ref.append(ref_plant(s, m, lk, p))
+        ref.append(ref_plant(s, m, inp, p))
     assert_agree(ext, vm, "plant_rhs external vs VM")
     assert_agree(nat, vm, "plant_rhs NativeCaller vs VM")
     assert_agree(nat, ref, "plant_rhs NativeCaller vs sympy")
@@ -413,7 +553,7 @@ def test_plant_rhs_compiled_matches_vm_and_sympy(compiled):
 def test_controller_compiled_matches_vm_and_sympy(compiled, controller, eso_input, form):
     combo = (controller, eso_input, form)
     p = _pvec(controller)
-    pts = controller_points(_rng("ctrl" + "".join(combo)), 20)
+    pts = controller_points(controller, _rng("ctrl" + "".join(combo)), 20)
     vm, ext, nat, ref = [], [], [], []
     for s, c, w in pts:
         a, b, n = _three_ways(compiled, combo, (s, c, w, p))
@@ -422,16 +562,17 @@ def test_controller_compiled_matches_vm_and_sympy(compiled, controller, eso_inpu
         nat.append(n)
         c_ref, rec_ref = ref_controller(combo, s, c, w, p)
         ref.append([*c_ref, *rec_ref])
-    assert_agree(ext, vm, f"{combo} external vs VM", exact_columns=(11, 12))
-    assert_agree(nat, vm, f"{combo} NativeCaller vs VM", exact_columns=(11, 12))
-    assert_agree(nat, ref, f"{combo} NativeCaller vs sympy", exact_columns=(11, 12))
+    modes = _mode_columns(controller)
+    assert_agree(ext, vm, f"{combo} external vs VM", exact_columns=modes)
+    assert_agree(nat, vm, f"{combo} NativeCaller vs VM", exact_columns=modes)
+    assert_agree(nat, ref, f"{combo} NativeCaller vs sympy", exact_columns=modes)
 
 
 @pytest.mark.codegen
 @pytest.mark.parametrize("options", STEP_OPTIONS, ids=lambda o: o.tag())
 def test_step_compiled_matches_vm(compiled, options):
     p = _pvec(options.controller)
-    pts = controller_points(_rng("step" + options.tag()), 25)
+    pts = controller_points(options.controller, _rng("step" + options.tag()), 25)
     vm, ext, nat = [], [], []
     for s, c, w in pts:
         a, b, n = _three_ways(compiled, options, ([*s, *c], w, p))
@@ -452,26 +593,30 @@ def test_chunk_compiled_matches_vm(tmp_path, monkeypatch, controller):
     contact scenario: compiled == VM per record component, relative to the component's
     magnitude over the chunk: max_k |a_jk - b_jk| <= 1e-12 max(1e-300, max_k |b_jk|)."""
     monkeypatch.setenv("PNEUMODEL_CACHE_DIR", str(tmp_path))
-    options = ModelOptions(controller, PRESET.simulation.eso_input,
-                           PRESET.simulation.impedance_form, SUBSTEPS)
+    options = ModelOptions.from_settings(controller, PRESET.simulation)
+    assert options.substeps == SUBSTEPS
+    layout = options.layout
+    names = layout.record_names
     fn = chunk_function(options, CHUNK_N)
     result = build(fn, model_fingerprint(options))
     assert result.origin == "compiled" and result.path.is_relative_to(tmp_path)
     p = _pvec(controller)
-    X0 = initial_state(PAR, SCENARIO)
+    X0 = initial_state(layout, PAR, SCENARIO)
+    assert X0.shape == (layout.n_state,)
     W = sample_inputs(SCENARIO, np.arange(CHUNK_N) * PRESET.simulation.sample_time)
+    assert W.shape == (N_INPUT, CHUNK_N)
     x_vm, r_vm = (np.asarray(o) for o in fn(X0, W, p))
     x_ext, r_ext = (np.asarray(o) for o in result.function(X0, W, p))
     x_nat, r_nat = (o.copy() for o in NativeCaller(result.function, result.path)(X0, W, p))
-    assert r_vm.shape == (len(RECORD_NAMES), CHUNK_N)
+    assert r_vm.shape == (len(names), CHUNK_N)
     assert np.all(np.isfinite(r_vm))
     # The chunk does something: the piston moves and chamber 1 is charged.
     assert abs(r_vm[0, -1] - r_vm[0, 0]) > 1e-6
-    assert np.ptp(r_vm[RECORD_NAMES.index("p1")]) > 1e4
+    assert np.ptp(r_vm[names.index("p1")]) > 1e4
     for got in (r_ext, r_nat):
         scale = np.maximum(np.max(np.abs(r_vm), axis=1, keepdims=True), 1e-300)
         rel = np.max(np.abs(got - r_vm) / scale, axis=1)
-        assert np.all(rel <= 1e-12), dict(zip(RECORD_NAMES, rel))
+        assert np.all(rel <= 1e-12), dict(zip(names, rel))
     for got in (x_ext, x_nat):
         x_vm_flat, got_flat = x_vm.ravel(), got.ravel()
         assert np.all(np.abs(got_flat - x_vm_flat) <= 1e-12 * np.maximum(np.abs(x_vm_flat), 1.0))

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from pneumodel.cli import main
+from pneumodel.components import controllers
 from pneumodel.parameters import InputError
 from pneumodel.report.compare import load_gain_set, thesis_gain_set
 from pneumodel.report.comparison import write_comparison
@@ -39,9 +40,9 @@ def _rows(path):
 def test_table_has_every_run_and_equals_simulate(reports):
     _, paths = reports[2]
     rows = _rows(paths["table"])
-    assert len(rows) == 12
+    assert len(rows) == 4 * len(controllers())  # every registered controller, beyond the thesis
     assert {(r["controller"], r["scenario"]) for r in rows} == {
-        (c, s) for c in ("adrc", "smc", "eso-smc")
+        (c, s) for c in controllers()
         for s in ("free", "contact", "impedance-variation", "leak")}
     row = next(r for r in rows if (r["controller"], r["scenario"]) == ("eso-smc", "contact"))
     m = simulate("eso-smc", "contact").metrics
@@ -142,3 +143,31 @@ def test_a_failing_tuned_gain_set_is_a_row_not_an_abort(tmp_path):
     exc = SimulationFailure(0.5, {"p1": -1.0}, "non-positive chamber pressure")
     again = pickle.loads(pickle.dumps(exc))  # crosses process pools intact
     assert (again.t, again.state, str(again)) == (exc.t, exc.state, str(exc))
+
+
+@pytest.mark.slow
+def test_compare_on_a_preset_and_gain_sets_recorded_on_another(tmp_path, capsys):
+    """compare --preset runs every gain set on that plant; a result file made on another
+    preset is an error, not a silent re-run on the wrong plant."""
+    preset = tmp_path / "heavy.toml"
+    preset.write_text("[plant]\nmass = 0.3\n")
+    short = tmp_path / "short.toml"
+    short.write_text('duration = 0.02\nx0 = 0.01\n[reference]\nkind = "steps"\n'
+                     'times = [0.0]\npositions = [0.03]\n')
+    run = tmp_path / "run"
+    assert main(["simulate", "--controller", "smc", "--scenario", str(short), "--out", str(run),
+                 "--preset", str(preset)]) == 0
+    out = tmp_path / "cmp"
+    assert main(["compare", str(run / "metrics.json"), "--preset", str(preset), "--scenario",
+                 str(short), "--controllers", "smc", "--sweep-times", "none", "--jobs", "1",
+                 "--out", str(out)]) == 0
+    rows = _rows(out / "table.csv")
+    assert [(r["gain_set"], r["controller"]) for r in rows] == [("preset", "smc"),
+                                                                ("metrics", "smc")]
+    assert rows[0]["iae_position_m_s"] == rows[1]["iae_position_m_s"]  # same gains, same plant
+    capsys.readouterr()
+    assert main(["compare", str(run / "metrics.json"), "--scenario", str(short), "--controllers",
+                 "smc", "--sweep-times", "none", "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err
+    assert f"made on preset '{preset}', not on 'thesis'" in err and err.count("\n") == 1
+    assert not (tmp_path / "never").exists()

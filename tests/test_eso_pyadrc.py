@@ -25,7 +25,7 @@ import pytest
 import sympy as sp
 from pyadrc import StateSpace
 
-from pneumodel.codegen.functions import controller_function
+from pneumodel.codegen.functions import ModelOptions, controller_function, layout_of
 from pneumodel.parameters import load_preset
 from pneumodel.simulation.inputs import derived_constants, parameter_vector
 from pneumodel.simulation.scenarios import SCENARIOS
@@ -162,32 +162,46 @@ def test_adrc_law_matches_pyadrc_call(case):
 def test_controller_function_matches_pyadrc():
     """The generated ADRC sample (casadi VM, both chambers, thesis gains, b_hat = b_min) at
     T_s = 0.1 us against two pyadrc controllers fed the same measurements, previous inputs and
-    the desired pressures P1D, P2D the impedance module produced at that sample."""
+    the desired pressures P1D, P2D the impedance module produced at that sample.
+
+    Component state c = (z1_1, z2_1, u_eso_1, z1_2, z2_2, u_eso_2) (the layout's order)."""
     t_s = 1e-7
     gains = PRESET.gains["adrc"]
     omega_c, omega_o = gains["omega_c"], gains["omega_o"]
+    assert gains["b_hat"] == "b_min"
     assert omega_o * t_s == pytest.approx(0.025)
     sim = dataclasses.replace(PRESET.simulation, sample_time=t_s)
-    p = parameter_vector(PRESET.parameters, gains, sim, SCENARIOS["free"])
+    layout = layout_of("adrc")
+    assert [s.name for s in layout.component_state] == [
+        "z1_1", "z2_1", "u_eso_1", "z1_2", "z2_2", "u_eso_2"]
+    p = parameter_vector(layout, PRESET.parameters, gains.as_dict(), sim, SCENARIOS["free"])
+    value = dict(zip((s.name for s in layout.parameter_vector), p))
     derived = derived_constants(PRESET.parameters)
     b1, b2 = derived["b_min1"], derived["b_min2"]
-    fn = controller_function("adrc", "commanded", "printed")
+    # b_hat = "b_min" is each chamber's own kRT / (A_i L) in its slot
+    assert (value["b_hat_1"], value["b_hat_2"]) == (b1, b2) and b1 != b2
+    fn = controller_function(ModelOptions("adrc", "commanded", "printed"))
     rng = np.random.default_rng(5)
     n = 2000
     p1, p2 = 3.0e5, 4.5e5
-    c = np.array([p1, 0.0, p2, 0.0, 0.0, 0.0])
-    refs = [_pyadrc(omega_c, omega_o, t_s, b, z0) for b, z0 in ((b1, c[0:2]), (b2, c[2:4]))]
+    c = np.array([p1, 0.0, 0.0, p2, 0.0, 0.0])
+    refs = [_pyadrc(omega_c, omega_o, t_s, b, z0) for b, z0 in ((b1, c[0:2]), (b2, c[3:5]))]
+    # The run constants eso_l1, eso_l2 of the parameter vector are pyadrc's observer gains.
+    L = refs[0].L.ravel()
+    assert math.isclose(value["eso_l1"], L[0], rel_tol=1e-12)
+    assert math.isclose(value["eso_l2"], L[1], rel_tol=1e-12)
     ours, theirs = [], []
     for k in range(n):
         x_d = 0.0399 if k < n // 2 else 0.0402  # F_D = -6 N, then +12 N: P1D, P2D unclamped
         y1, y2 = p1 + rng.normal(0.0, 50.0), p2 + rng.normal(0.0, 50.0)
         s = [0.04, 0.0, y1, y2]
-        c_next, rec = (np.asarray(o, float).ravel() for o in fn(s, c, [x_d, 0, 0, 0, 0], p))
+        w = [x_d, 0, 0, 0, 0, 0]  # no leak, no external force
+        c_next, rec = (np.asarray(o, float).ravel() for o in fn(s, c, w, p))
         p1_d, p2_d, u1, u2 = rec[0], rec[1], rec[3], rec[4]
-        v1 = refs[0](y1, c[4], p1_d)
+        v1 = refs[0](y1, c[2], p1_d)
         v2 = refs[1](y2, c[5], p2_d)
-        assert c_next[4] == u1 and c_next[5] == u2  # the ESO is told the commanded u
-        ours.append((*c_next[0:4], u1, u2))
+        assert c_next[2] == u1 and c_next[5] == u2  # the ESO is told the commanded u
+        ours.append((*c_next[0:2], *c_next[3:5], u1, u2))
         theirs.append((*np.asarray(refs[0].eso_states, float).ravel(),
                        *np.asarray(refs[1].eso_states, float).ravel(), v1, v2))
         # a first-order stand-in for the chambers, driven by our u

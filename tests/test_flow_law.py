@@ -322,15 +322,18 @@ def test_chamber_flow_exhausting_is_outflow(p):
 def test_simulated_flow_is_exactly_zero_at_equal_pressures():
     """What the simulation runs (plant_rhs, ports and ratio bound as Program intermediates, so
     the ratio is a division by a symbol) gives exactly zero flow at equal pressures."""
-    from pneumodel.codegen.functions import plant_rhs_function
+    from pneumodel.codegen.functions import N_PLANT, layout_of, plant_rhs_function
     from pneumodel.simulation.inputs import parameter_vector
     from pneumodel.simulation.scenarios import SCENARIOS
 
     preset = load_preset()
-    p = parameter_vector(PAR, preset.gains["adrc"], preset.simulation, SCENARIOS["free"])
+    p = parameter_vector(layout_of("adrc"), PAR, preset.gains["adrc"].as_dict(),
+                         preset.simulation, SCENARIOS["free"])[:N_PLANT]  # the plant part
     f = plant_rhs_function()
     for mode1, p1, mode2, p2 in ((1, P_S, -1, P_ATM), (-1, P_ATM, 1, P_S)):
-        ds = np.asarray(f([0.05, 0.0, p1, p2], [mode1, mode2], [0, 0], p), dtype=float).ravel()
+        # inp = (leak1, leak2, f_ext): no leak, no external force
+        ds = np.asarray(f([0.05, 0.0, p1, p2], [mode1, mode2], [0, 0, 0], p),
+                        dtype=float).ravel()
         assert ds[2] == 0.0 and ds[3] == 0.0, ds
 
 

@@ -24,9 +24,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pneumodel.codegen.functions import (
-    N_PARAM,
-    RECORD_NAMES,
+    N_PLANT,
+    UNROLL_MAX,
     ModelOptions,
+    layout_of,
     plant_rhs_function,
     rk4_substep,
     step_function,
@@ -41,23 +42,25 @@ PAR = PRESET.parameters
 P_CR = derived_constants(PAR)["P_cr"]
 R_LIN = float(FLOW_LINEAR_RATIO)
 FLOOR = np.array([PAR.stroke, 1.0, 1e5, 1e5])
-NO_LEAK = [0.0, 0.0]
+NO_LEAK = [0.0, 0.0, 0.0]  # held plant inputs (leak1, leak2, f_ext): none
+LAYOUT = layout_of("adrc")
 
 
 def _pvec(sample_time: float | None = None) -> np.ndarray:
+    """The whole parameter vector of the ADRC loop in the free scenario."""
     sim = PRESET.simulation
     if sample_time is not None:
         sim = dataclasses.replace(sim, sample_time=sample_time)
-    return parameter_vector(PAR, PRESET.gains["adrc"], sim, SCENARIOS["free"])
+    return parameter_vector(LAYOUT, PAR, PRESET.gains["adrc"].as_dict(), sim, SCENARIOS["free"])
 
 
-P_FREE = _pvec()
+P_FREE = _pvec()[:N_PLANT]  # the plant part: what plant_rhs and rk4_substep read
 
 
 def _rk4_function() -> ca.Function:
-    s, modes, leak = ca.SX.sym("s", 4), ca.SX.sym("modes", 2), ca.SX.sym("leak", 2)
-    p, h = ca.SX.sym("p", N_PARAM), ca.SX.sym("h")
-    return ca.Function("rk4", [s, modes, leak, p, h], [rk4_substep(s, modes, leak, p, h)])
+    s, modes, inp = ca.SX.sym("s", 4), ca.SX.sym("modes", 2), ca.SX.sym("inp", 3)
+    p, h = ca.SX.sym("p", N_PLANT), ca.SX.sym("h")
+    return ca.Function("rk4", [s, modes, inp, p, h], [rk4_substep(s, modes, inp, p, h)])
 
 
 RK4 = _rk4_function()
@@ -140,8 +143,11 @@ def test_end_stop_projection_in_the_substep():
 T_S = 5e-6  # omega_o T_s = 1.25: the ZOH ESO is stable at any T_s; the plant error is what counts
 N_SAMPLES = 4
 S0 = [0.075, 0.5, 1.5e5, 6.0e5]
-X0 = np.array(S0 + [1.5e5, 0.0, 6.0e5, 0.0, 0.0, 0.0])
-W = [PAR.stroke, 0.0, 0.0, 0.0, 0.0]  # far target: P1D = P_s, P2D = P_atm -> charge / exhaust
+# ESO states (z1_1, z2_1, u_eso_1, z1_2, z2_2, u_eso_2) at the measured pressures, at rest
+X0 = np.array(S0 + [1.5e5, 0.0, 0.0, 6.0e5, 0.0, 0.0])
+# far target: P1D = P_s, P2D = P_atm -> charge / exhaust; no leak, no external force
+W = [PAR.stroke, 0.0, 0.0, 0.0, 0.0, 0.0]
+MODE_ROWS = [LAYOUT.record_names.index("mode1"), LAYOUT.record_names.index("mode2")]
 
 
 def run_steps(substeps: int):
@@ -151,17 +157,21 @@ def run_steps(substeps: int):
     for _ in range(N_SAMPLES):
         X_next, rec = fn(X, W, p)
         rec = np.asarray(rec, dtype=float).ravel()
-        modes.append(rec[[RECORD_NAMES.index("mode1"), RECORD_NAMES.index("mode2")]])
+        modes.append(rec[MODE_ROWS])
         X = np.asarray(X_next, dtype=float).ravel()
     return X, np.array(modes)
 
 
 def test_step_function_substep_convergence():
-    """Errors at substeps 1, 2, 4, 8 against substeps 256 shrink by ~16 per halving."""
+    """Errors at substeps 1, 2, 4, 8 against substeps 256 shrink by ~16 per halving (8 and 256
+    run the plant steps as a loop in the generated code, 1 to 4 inline)."""
+    assert 4 <= UNROLL_MAX < 8
+    assert [s.name for s in LAYOUT.component_state] == [
+        "z1_1", "z2_1", "u_eso_1", "z1_2", "z2_2", "u_eso_2"]
     X_ref, modes_ref = run_steps(256)
     assert np.all(modes_ref == [1.0, -1.0]), "the interval is not one held valve action"
     # The fine step function is itself the exact solution to ~1e-13 (DOP853 over the horizon).
-    sol = reference(S0, [1.0, -1.0], N_SAMPLES * T_S, _pvec(T_S))
+    sol = reference(S0, [1.0, -1.0], N_SAMPLES * T_S, _pvec(T_S)[:N_PLANT])
     assert_smooth(sol, [1.0, -1.0], N_SAMPLES * T_S)
     assert error(X_ref[:4], sol.y[:, -1]) < 1e-12
     errors = []

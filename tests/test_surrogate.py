@@ -28,12 +28,12 @@ def test_surrogate_tends_to_the_exact_model_as_widths_shrink():
     exact = _exact("adrc", gains)
     gaps = []
     for width in (1e-2, 1e-3, 1e-4, 1e-6):
-        m = sur.evaluate(z, (width, 1e-9, width, width))[0]
+        m = sur.evaluate(z, (width, 1e-9, width, width, width))[0]
         gaps.append(abs(m.switches_per_second - exact["switches_per_second"])
                     / exact["switches_per_second"])
     assert gaps == sorted(gaps, reverse=True) and gaps[0] > 0.5  # wide: far off (no chattering)
     assert gaps[-1] < 1e-5
-    m = sur.evaluate(z, (1e-8, 1e-12, 1e-8, 1e-8))[0]
+    m = sur.evaluate(z, (1e-8, 1e-12, 1e-8, 1e-8, 1e-8))[0]
     assert m.iae_position_m_s == pytest.approx(exact["iae_position_m_s"], rel=1e-7)
     assert m.control_effort == pytest.approx(exact["control_effort"], rel=1e-6)
 
@@ -41,9 +41,9 @@ def test_surrogate_tends_to_the_exact_model_as_widths_shrink():
 @pytest.mark.parametrize(
     ("controller", "gains", "widths"),
     [
-        ("adrc", {"omega_c": 5e4, "valve_threshold": 0.5}, (1.0, 1e-7, 0.1, 0.01)),
-        ("eso-smc", {"omega_o": 1.5e3, "p_esmc": 1e5}, (0.05, 1e-7, 0.1, 1e-3)),
-        ("smc", {"eta": 1e12, "phi": 7e6}, (0.3, 1e-7, 0.1, 0.01)),
+        ("adrc", {"omega_c": 5e4, "valve_threshold": 0.5}, (1.0, 1e-7, 0.1, 0.01, 1e-3)),
+        ("eso-smc", {"omega_o": 1.5e3, "p_esmc": 1e5, "eta": 1e8}, (0.05, 1e-7, 0.1, 1e-3, 1e-3)),
+        ("smc", {"eta": 1e12, "phi": 7e6}, (0.3, 1e-7, 0.1, 0.01, 1e-3)),
     ],
 )
 def test_gradients_match_finite_differences(controller, gains, widths):
@@ -67,7 +67,7 @@ def test_threaded_scenarios_equal_serial_bit_for_bit():
     gains = {"omega_c": 5e4, "valve_threshold": 0.5}
     sur = Surrogate(SurrogateSpec("adrc", tuple(gains)), ("free", "contact", "leak"),
                     horizon=HORIZON)
-    z, widths = np.log(list(gains.values())), (1.0, 1e-7, 0.1, 0.01)
+    z, widths = np.log(list(gains.values())), (1.0, 1e-7, 0.1, 0.01, 1e-3)
     sur.threads = 1
     serial = sur.evaluate(z, widths)
     sur.threads = 3

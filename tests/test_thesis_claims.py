@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from pneumodel.metrics import target_settling_time
-from pneumodel.parameters import CONTROLLERS, load_preset
+from pneumodel.parameters import load_preset
+from pneumodel.report.labels import thesis_controllers
 from pneumodel.report.thesis import leak_position_shift
 from pneumodel.simulation.runner import simulate
 
@@ -27,7 +28,7 @@ def _mean(result, key, t0, t1):
 
 
 @pytest.mark.parametrize("scenario", ["free", "impedance-variation", "leak"])
-@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("controller", thesis_controllers())
 def test_position_settles_on_each_step(thesis_runs, controller, scenario):
     """Over the last 10 ms of each step the piston is at rest (peak-to-peak < 10 um) within
     2 % of the step size of its target (SMC keeps a bias of up to 0.15 mm: the valve quantum
@@ -44,11 +45,11 @@ def test_position_settles_on_each_step(thesis_runs, controller, scenario):
 
 def test_smc_has_the_largest_steady_state_error(thesis_runs):
     """Thesis: mean error on [0.45, 0.6) s is 4.2e-9 (ADRC), 2.5e-8 (ESO-SMC), -1.7e-7 m (SMC)."""
-    sse = {c: abs(thesis_runs[(c, "free")].metrics["sse_position_m"]) for c in CONTROLLERS}
+    sse = {c: abs(thesis_runs[(c, "free")].metrics["sse_position_m"]) for c in thesis_controllers()}
     assert sse["smc"] > 3 * max(sse["adrc"], sse["eso-smc"])
 
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("controller", thesis_controllers())
 def test_wall_holds_piston_with_full_pressures(thesis_runs, controller):
     r = thesis_runs[(controller, "contact")]
     assert abs(_mean(r, "x", 0.05, 0.2) - P.x_obj) < 2e-4
@@ -66,7 +67,7 @@ def test_wall_holds_piston_with_full_pressures(thesis_runs, controller):
 def test_leak_smc_keeps_steady_error_observers_do_not(thesis_runs):
     """Mean position on [0.55, 0.6) s with the leak minus without (the leak's effect alone)."""
     shift = {c: leak_position_shift(thesis_runs[(c, "leak")], thesis_runs[(c, "free")])
-             for c in CONTROLLERS}
+             for c in thesis_controllers()}
     assert abs(shift["smc"]) > 1e-5  # thesis: about 0.01 mm
     assert abs(shift["adrc"]) < 1e-6 and abs(shift["eso-smc"]) < 1e-6
 
@@ -78,7 +79,7 @@ def test_observer_controllers_excite_fewer_valves_than_smc(thesis_runs, scenario
         assert thesis_runs[(c, scenario)].metrics["chamber1_excitations"] < smc
 
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("controller", thesis_controllers())
 def test_varied_impedance_settles_slower(thesis_runs, controller):
     free = thesis_runs[(controller, "free")].metrics["settling_time_s"]
     varied = thesis_runs[(controller, "impedance-variation")].metrics["settling_time_s"]
@@ -91,7 +92,7 @@ def test_target_impedance_settling_times_match_thesis():
     assert target_settling_time(0.02, 1120.0, 6.3125e4) == pytest.approx(0.0408, abs=1e-4)
 
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("controller", thesis_controllers())
 def test_switch_counts_converge_under_plant_refinement(thesis_runs, controller):
     base = thesis_runs[(controller, "free")].metrics
     fine = simulate(controller, "free", refine=4).metrics

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneumodel.codegen.functions import RECORD_NAMES
+from pneumodel.symbolic.layout import layout_of
 from pneumodel.report.compare import VALVE_WINDOWS, RunSummary, SweepPoint
 from pneumodel.report.markdown import FIGURE_CAPTIONS
 from pneumodel.report.thesis_figures import FIGURE_KEYS, thesis_figures
@@ -19,7 +19,7 @@ def _records(t: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Plausible-looking columns for the sample times t [s] (SI units)."""
     x_d = np.where(t < 0.2, 0.1, np.where(t < 0.4, 0.01, 0.03))
     data = {"t": t, "x_d": x_d, "x": x_d + 1e-5 * rng.standard_normal(t.size)}
-    for name in RECORD_NAMES:
+    for name in layout_of("adrc").record_names:
         if name.startswith("p") or name.startswith("z1"):
             data.setdefault(name, 3e5 + 2e4 * rng.standard_normal(t.size))
         elif name.startswith("mode"):

@@ -84,10 +84,20 @@ def test_recorded_metrics_equal_simulate(result):
 
 
 def test_result_is_a_gain_set_for_compare(result):
+    doc = json.loads(result.read_text())
     gs = load_gain_set(result)
     assert gs.name == "result" and set(gs.gains) == {"adrc"}
-    assert gs.gains["adrc"]["valve_threshold"] == json.loads(result.read_text())["tuned"][
-        "gains"]["valve_threshold"]
+    assert gs.gains["adrc"] == doc["recommended"]["gains"]
+
+
+def test_recommended_is_the_best_of_the_job_with_its_source(result):
+    doc = json.loads(result.read_text())
+    rec = doc["recommended"]
+    costs = {"gradient": doc["tuned"]["exact_cost"], "baseline": doc["baseline"]["exact_cost"]}
+    assert rec["exact_cost"] == min(costs.values())
+    assert costs[rec["source"]] == rec["exact_cost"]
+    assert rec["gains"] == doc["tuned" if rec["source"] == "gradient" else "baseline"]["gains"]
+    assert isinstance(rec["at_bounds"], list)
 
 
 @pytest.mark.parametrize(
@@ -95,7 +105,7 @@ def test_result_is_a_gain_set_for_compare(result):
     [
         (("max_iter = 30", "max_iter = 0"), "job.solver.max_iter = 0: allowed range [1, inf)"),
         (("max_iter = 30", "maxiter = 3"), "job.solver.maxiter: unknown option"),
-        (('controller = "adrc"', 'controller = "pid"'), "pid"),
+        (('controller = "adrc"', 'controller = "pd"'), "pd"),
         (("omega_c = [1e3, 2e5]", "omega_c = [2e5, 1e3]"), "job.variables.omega_c"),
     ],
 )

@@ -116,14 +116,15 @@ def _with(**changes) -> dict:
 
 
 BAD = [
-    (_with(colour="red"), "job: unknown key colour; allowed: name, controller, seed"),
-    (_with(controller="pid"), "job.controller: 'pid' is unknown; allowed: adrc, smc, eso-smc"),
+    (_with(colour="red"), "job: unknown key colour; allowed: name, controller, preset, seed"),
+    (_with(controller="pd"), "job.controller: 'pd' is unknown; allowed: adrc, eso-smc"),
     (_with(controller=None), "job: missing controller"),
     (_with(seed=1.5), "job.seed = 1.5: must be an integer in [0, inf)"),
     (_with(sample_time=0.0), "job.sample_time = 0: allowed range (0, 0.01] s"),
     (_with(horizon=0.7), "job.horizon = 0.7: allowed range (0, 0.6] s"),
     (_with(scenarios={"free": 1.0, "walls": 1.0}),
-     "job.scenarios.walls: unknown scenario; allowed: free, contact, impedance-variation, leak"),
+     "job.scenarios.walls: scenario: 'walls' is unknown; allowed: free, contact, "
+     "impedance-variation, leak"),
     (_with(scenarios__free=0.0), "job.scenarios.free = 0: allowed range (0, inf)"),
     (_with(scenarios={}), "job.scenarios: at least one scenario"),
     (_with(variables={"omega_c": [5, 1]}),
@@ -131,7 +132,7 @@ BAD = [
     (_with(variables={"valve_threshold": [0.0, 1.0]}),
      "job.variables.valve_threshold: bounds must satisfy 0 < lo < hi (got [0, 1])"),
     (_with(variables={"omega_c": 5.0}),
-     "job.variables.omega_c: expected bounds [lo, hi] (got 5.0)"),
+     "job.variables.omega_c: expected bounds [lo, hi] or \"declared\" (got 5.0)"),
     (_with(variables={"eta": [1.0, 2.0]}),
      "job.variables.eta: not a gain of adrc; allowed: omega_c, omega_o, b_hat, valve_threshold"),
     (_with(variables={"omega_c": ["a", 2.0]}), "job.variables.omega_c: 'a' is not a number"),

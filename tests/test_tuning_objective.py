@@ -81,9 +81,10 @@ def test_failing_gains_give_inf_with_the_message():
 
 
 def test_thesis_gains_must_run_at_the_jobs_sample_time():
-    with pytest.raises(InputError, match=r"^job\.sample_time = 0\.0001: the thesis gains of "
-                                         r"adrc fail there, so J has no normaliser \(free: "):
-        ExactObjective(_job(sample_time=1e-4, horizon=0.01), jobs=1)
+    with pytest.raises(InputError, match=r"^job\.sample_time = 0\.0001: the preset's gains of "
+                                         r"adrc fail there, so J has no normaliser \(free: .*"
+                                         r"set normalise = \"start\""):
+        ExactObjective(_job(sample_time=1e-4, substeps=2, horizon=0.01), jobs=1)
 
 
 def test_cache_and_decision_vector_round_trip():
@@ -172,3 +173,22 @@ def test_evaluate_many_equals_evaluate_one_by_one():
     for got, gains in zip(many, candidates):
         ref = single.evaluate(gains)
         assert got.cost == ref.cost and got.metrics == ref.metrics and got.gains == ref.gains
+
+
+def test_normalise_start_makes_the_start_point_cost_the_sum_of_the_weights():
+    job = _job(horizon=0.01, normalise="start", start={"omega_c": 2e4, "valve_threshold": 0.1})
+    obj = ExactObjective(job, jobs=1)
+    assert obj.reference.gains["omega_c"] == 2e4
+    assert obj.evaluate(dict(job.start)).cost == pytest.approx(2.0, rel=1e-12)
+    assert obj.thesis.cost != pytest.approx(2.0, rel=1e-3)  # the thesis gains are not the unit
+
+
+def test_normalise_none_uses_the_stated_scales():
+    job = _job(horizon=0.01, normalise="none",
+               scales={"iae_position_m_s": 2e-5, "switches_per_second": 1e4})
+    obj = ExactObjective(job, jobs=1)
+    m = obj.thesis.metrics["free"]
+    expected = m["iae_position_m_s"] / 2e-5 + m["switches_per_second"] / 1e4
+    assert obj.thesis.cost == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(InputError, match=r"job.scales: only with normalise = \"none\""):
+        _job(scales={"control_effort": 1.0})

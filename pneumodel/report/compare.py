@@ -13,7 +13,7 @@ import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +142,7 @@ class Job:
 
     gain_set: str
     controller: str
-    scenario: Scenario
+    scenario: Scenario | str
     gains: dict
     settings: dict = field(default_factory=dict)
     preset: Preset | None = None  # None: thesis
@@ -169,7 +169,9 @@ def jobs_for(
 def run_job(job: Job) -> RunSummary:
     """Simulate one job (top level, so that worker processes can pickle it)."""
     from ..simulation.runner import SimulationFailure, simulate
+    from ..simulation.scenarios import get_scenario
 
+    job = replace(job, scenario=get_scenario(job.scenario))
     try:
         r = simulate(job.controller, job.scenario, job.preset, gains=job.gains,
                      settings=job.settings, window=VALVE_WINDOWS.get(job.scenario.name))

@@ -29,6 +29,7 @@ def line_style(controller: str) -> dict[str, Any]:
 
 
 def color(controller: str) -> str:
+    """The controller's line colour."""
     return line_style(controller)["color"]
 
 

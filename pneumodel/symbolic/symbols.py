@@ -63,7 +63,7 @@ DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
 DERIVED: dict[str, sp.Symbol] = {s.name: s for s in DERIVED_DEFINITIONS}
 
 #: Constants that only the input preparation reads (``b_hat = "b_min"``, thesis (42)); no model
-#: expression uses them, so they are not part of PARAMETER_VECTOR.
+#: expression uses them, so they are not part of any parameter vector.
 b_min1, b_min2 = _syms("b_min1 b_min2", **_pos)
 PREPARATION_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     b_min1: _k * P["r_gas"] * P["temperature"] / (sp.pi * P["d_piston"] ** 2 / 4 * P["stroke"]),
@@ -97,7 +97,7 @@ x_d, v_d, a_d, leak1, leak2, f_ext = _syms("x_d v_d a_d leak1 leak2 f_ext", **_r
 SAMPLE_INPUT: tuple[sp.Symbol, ...] = (x_d, v_d, a_d, leak1, leak2, f_ext)
 
 
-# --- surrogate widths (tuning only; not part of PARAMETER_VECTOR) -----------------------------
+# --- surrogate widths (tuning only; not part of any parameter vector) ------------------------
 #: Smoothing widths of the tuning surrogate: valve opening [kg/s], |x - x_d| [m], |delta mode| [-],
 #: |u| [kg/s], and the relative width of the components' sign/abs/step [-]
 #: (:class:`pneumodel.components.ops.Ops`).

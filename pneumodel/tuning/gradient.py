@@ -147,7 +147,7 @@ class SurrogateObjective:
         scenarios = tuple(exact.scenarios.values())
         # The surrogate smooths the exact model the objective runs (same substeps, driver).
         _, _, options, _ = prepare(job.controller, scenarios[0], exact.preset,
-                                   settings={"sample_time": job.sample_time})
+                                   settings=job.simulation_settings())
         spec = SurrogateSpec(job.controller, names, options.eso_input, options.impedance_form,
                              options.substeps, options.driver)
         self.surrogate = Surrogate(spec, scenarios, job.horizon, preset=exact.preset,

@@ -9,6 +9,8 @@ horizon, free-form options of the gradient stage, the derivative-free baseline a
     preset = "thesis"               # optional: a preset name or file (relative to the job)
     seed = 1                        # integer >= 0
     sample_time = 1e-6              # s, optional (default: the preset's T_s)
+    substeps = 2                    # optional RK4 steps per sample (default: the preset's at
+                                    #   its T_s, else chosen from the stability bound)
     horizon = 0.6                   # s, optional, (0, shortest scenario]; scenarios are cut
     normalise = "thesis"            # optional: "thesis" | "start" | "none" (see objective)
     [scenarios]                     # scenario name or .toml file (relative) = weight (> 0)
@@ -62,7 +64,8 @@ NORMALISERS: tuple[str, ...] = ("thesis", "start", "none")
 #: Metrics of the three terms of J and the unit each is scaled by when normalise = "none".
 SCALE_KEYS: tuple[str, ...] = ("iae_position_m_s", "switches_per_second", "control_effort")
 
-_TOP_KEYS = ("name", "controller", "preset", "seed", "sample_time", "horizon", "normalise",
+_TOP_KEYS = ("name", "controller", "preset", "seed", "sample_time", "substeps", "horizon",
+             "normalise",
              "scenarios", "variables", "start", "fixed", "weights", "scales", "solver",
              "baseline")
 _WEIGHT_KEYS = ("tracking", "switching", "effort")
@@ -130,6 +133,13 @@ class TuningJob:
     preset: str = "thesis"
     normalise: str = "thesis"
     scales: tuple[tuple[str, float], ...] = ()
+    substeps: int | None = None
+
+    def simulation_settings(self) -> dict[str, Any]:
+        """Settings of every simulation of the job: T_s and, if the job gives them, the RK4
+        substeps (else the preset's at its own T_s, or the stability bound's)."""
+        return {"sample_time": self.sample_time,
+                **({"substeps": self.substeps} if self.substeps is not None else {})}
 
     @property
     def variable_names(self) -> tuple[str, ...]:
@@ -164,6 +174,7 @@ class TuningJob:
             "normalise": self.normalise,
             "seed": self.seed,
             "sample_time": self.sample_time,
+            **({"substeps": self.substeps} if self.substeps is not None else {}),
             "horizon": self.horizon,
             "scenarios": dict(self.scenarios),
             "variables": {v.name: [v.lo, v.hi] for v in self.variables},
@@ -365,6 +376,9 @@ def job_from_mapping(
     ts_bound = Bound(0.0, 1e-2, lo_open=True)  # as SimulationSettings.sample_time
     sample_time = _number("job.sample_time", doc.get("sample_time", preset.simulation.sample_time))
     _check("job.sample_time", sample_time, ts_bound, "s")
+    substeps = None
+    if "substeps" in doc:
+        substeps = _integer("job.substeps", doc["substeps"], Bound(1, 1_000_000))
     horizon = _number("job.horizon", doc.get("horizon", max_horizon))
     _check("job.horizon", horizon, Bound(0.0, max_horizon, lo_open=True), "s")
     if horizon < sample_time:
@@ -407,7 +421,7 @@ def job_from_mapping(
         name=name, controller=controller, seed=seed, sample_time=sample_time, horizon=horizon,
         scenarios=tuple(scenarios), variables=variables, start=start, fixed=fixed,
         weights=weights, solver=solver, baseline=BaselineOptions(method, budget), source=source,
-        preset=preset_name, normalise=normalise, scales=scales,
+        preset=preset_name, normalise=normalise, scales=scales, substeps=substeps,
     )
 
 

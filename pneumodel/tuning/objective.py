@@ -85,8 +85,8 @@ class Evaluation:
 
 
 def _run_scenario(
-    controller: str, scenario: Scenario, gains: Mapping[str, float | str], sample_time: float,
-    preset: Preset | None = None,
+    controller: str, scenario: Scenario, gains: Mapping[str, float | str],
+    settings: Mapping[str, Any], preset: Preset | None = None,
 ) -> tuple[dict[str, Any] | None, str | None]:
     """Simulate one scenario: (metrics, None) or (None, failure message).
 
@@ -97,7 +97,7 @@ def _run_scenario(
 
     try:
         r = simulate(controller, scenario, preset, gains=dict(gains),
-                     settings={"sample_time": sample_time})
+                     settings=dict(settings))
     except SimulationFailure as exc:
         return None, str(exc)
     return {k: r.metrics[k] for k in METRIC_KEYS}, None
@@ -263,7 +263,7 @@ class ExactObjective:
             else:
                 todo[key] = full
         if self.jobs > 1 and len(todo) > 1:
-            c, ts, n = self.job.controller, self.job.sample_time, len(self.scenarios)
+            c, ts, n = self.job.controller, self.job.simulation_settings(), len(self.scenarios)
             tasks = [(c, sc, dict(g), ts, self.preset) for g in todo.values()
                      for sc in self.scenarios.values()]
             flat = list(self._executor().map(_run_task, tasks))
@@ -316,7 +316,7 @@ class ExactObjective:
         In parallel every scenario runs and the ones after the first failure are dropped, so
         the result is the same as the serial one.
         """
-        c, ts = self.job.controller, self.job.sample_time
+        c, ts = self.job.controller, self.job.simulation_settings()
         tasks = [(c, sc, dict(gains), ts, self.preset) for sc in self.scenarios.values()]
         if self.jobs == 1 or len(tasks) == 1:
             results = []
@@ -347,7 +347,7 @@ class ExactObjective:
 
         sc = next(iter(self.scenarios.values()))
         _, _, options, _ = prepare(self.job.controller, sc, self.preset,
-                                   settings={"sample_time": self.job.sample_time})
+                                   settings=self.job.simulation_settings())
         build_loop(options)
 
     def _executor(self) -> ProcessPoolExecutor:

@@ -108,7 +108,7 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     preset = job.load_preset()
     first = job.scenario_objects()[0]
     _, _, options, _ = prepare(job.controller, first, preset,
-                               settings={"sample_time": job.sample_time})
+                               settings=job.simulation_settings())
     doc: dict[str, Any] = {
         "controller": job.controller, "job": job.as_dict(),
         "preset": preset.source, "preset_lineage": list(preset.lineage),

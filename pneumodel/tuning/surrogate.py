@@ -192,7 +192,7 @@ class Surrogate:
         self.spec = spec
         base = preset or load_preset()
         settings = {"substeps": spec.substeps, "eso_input": spec.eso_input,
-                    "impedance_form": spec.impedance_form}
+                    "impedance_form": spec.impedance_form, "driver": spec.driver}
         if sample_time is not None:
             settings["sample_time"] = sample_time
         self.scenarios: list[Scenario] = []
