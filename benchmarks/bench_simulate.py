@@ -50,18 +50,19 @@ import sympy as sp
 import pneumodel
 from pneumodel.codegen.compile import NativeCaller, build, compiler, generate_c
 from pneumodel.codegen.functions import (
-    RECORD_NAMES,
+    N_PLANT,
     ModelOptions,
     chunk_function,
     model_fingerprint,
     step_function,
 )
-from pneumodel.parameters import Preset, load_preset
+from pneumodel.parameters import Preset
 from pneumodel.simulation.inputs import initial_state, parameter_vector, sample_inputs
-from pneumodel.simulation.runner import CHUNK, MAX_TRAJECTORY_ROWS, simulate
-from pneumodel.simulation.scenarios import Scenario, get_scenario
+from pneumodel.simulation.runner import CHUNK, MAX_TRAJECTORY_ROWS, prepare, simulate
+from pneumodel.simulation.scenarios import Scenario
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.closed_loop import controller_sample
+from pneumodel.symbolic.layout import Layout
 from pneumodel.symbolic.plant import end_stop_projection, plant_rhs
 from pneumodel.symbolic.program import Program
 
@@ -74,7 +75,6 @@ TARGET_SPEEDUP = 100.0
 TARGET_MEMORY_MB = 500.0
 #: Trajectory agreement expected between the NumPy loop and the compiled loop.
 AGREEMENT_TOL = 1e-9
-_IDX = {n: i for i, n in enumerate(RECORD_NAMES)}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -88,9 +88,11 @@ class RunSetup:
     ----------
     config : the thesis preset with the scenario's overrides applied (as ``simulate`` does).
     scenario : the scenario object.
-    options : structural model options (controller, ESO input, impedance form, substeps).
-    params : numeric parameter vector in the order of ``symbols.PARAMETER_VECTOR``.
-    x0 : initial closed-loop state (plant state then controller state), length 10.
+    options : structural model options (controller, ESO input, impedance form, substeps,
+        driver).
+    params : numeric parameter vector in the order of ``options.layout.parameter_vector``.
+    x0 : initial loop state (plant state then component states), length
+        ``options.layout.n_state``.
     n_samples : controller samples of the full run.
     """
 
@@ -106,6 +108,16 @@ class RunSetup:
         """Controller period T_s [s]."""
         return self.config.simulation.sample_time
 
+    @property
+    def layout(self) -> Layout:
+        """Vector layouts of the loop (parameter, state and record names)."""
+        return self.options.layout
+
+    @property
+    def record_index(self) -> dict[str, int]:
+        """Record name -> row of the per-sample record."""
+        return {n: i for i, n in enumerate(self.layout.record_names)}
+
 
 def make_setup(controller: str = CONTROLLER, scenario: str = SCENARIO) -> RunSetup:
     """Build the run configuration exactly as :func:`~pneumodel.simulation.runner.simulate` does.
@@ -119,12 +131,11 @@ def make_setup(controller: str = CONTROLLER, scenario: str = SCENARIO) -> RunSet
     -------
     RunSetup
     """
-    sc = get_scenario(scenario)
-    cfg = load_preset().with_overrides(controller, dict(sc.parameter_overrides))
-    sim = cfg.simulation
-    options = ModelOptions(controller, sim.eso_input, sim.impedance_form, sim.substeps)
-    params = parameter_vector(cfg.parameters, cfg.gains[controller], sim, sc)
-    return RunSetup(cfg, sc, options, params, initial_state(cfg.parameters, sc),
+    # The runner's own preparation: scenario overrides, stability check, model options.
+    sc, cfg, options, _notes = prepare(controller, scenario)
+    sim, layout = cfg.simulation, options.layout
+    params = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim, sc)
+    return RunSetup(cfg, sc, options, params, initial_state(layout, cfg.parameters, sc),
                     int(round(sc.duration / sim.sample_time)))
 
 
@@ -141,7 +152,7 @@ class CompiledTiming:
     warmup_origin : where the build came from in the warm-up ("cache" or "compiled").
     sim_times_s : ``metrics["wall_time_s"]`` of each timed ``simulate`` run.
     chunk_times_s : summed duration of the compiled chunk calls, per timed repetition.
-    records : records (16 x n_keep) of the first ``n_keep`` samples from the chunk calls.
+    records : records (n_record x n_keep) of the first ``n_keep`` samples from the chunk calls.
     decimated : records at the sample indices ``simulate`` keeps in its trajectory.
     sim_trajectory : the decimated trajectory of the last timed ``simulate`` run.
     """
@@ -264,30 +275,39 @@ class NumpyLoop:
 
     def __init__(self, options: ModelOptions, modules: str = "math") -> None:
         self.substeps = options.substeps
-        e = controller_sample(options.controller, options.eso_input, options.impedance_form)
+        layout = options.layout
+        self.layout = layout
+        self.n_component = len(layout.component_state)
+        e = controller_sample(layout, options.eso_input, options.impedance_form)
+        # outputs(): next component state, then p1_d, p2_d, f_load, u1, u2, mode1, mode2.
         self._controller = lambdify_program(
-            e.program, [S.PLANT_STATE, S.CONTROLLER_STATE, S.SAMPLE_INPUT, S.PARAMETER_VECTOR],
+            e.program,
+            [S.PLANT_STATE, layout.component_state, S.SAMPLE_INPUT, layout.parameter_vector],
             e.outputs(), modules,
         )
         plant = Program()
-        rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant)
+        rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant, S.f_ext)
+        # The plant reads only the plant part of the parameter vector (as plant_rhs_function).
         self._rhs = lambdify_program(
-            plant, [S.PLANT_STATE, (S.mode1, S.mode2), (S.leak1, S.leak2), S.PARAMETER_VECTOR],
+            plant,
+            [S.PLANT_STATE, (S.mode1, S.mode2), (S.leak1, S.leak2, S.f_ext), S.PLANT_VECTOR],
             rhs, modules,
         )
         self._end_stop = sp.lambdify(
-            [tuple(S.PLANT_STATE), tuple(S.PARAMETER_VECTOR)],
+            [tuple(S.PLANT_STATE), tuple(S.PLANT_VECTOR)],
             list(end_stop_projection(S.x, S.v)), modules=modules,
         )
 
-    def _rk4(self, s: list[float], modes: tuple, leak: tuple, p: tuple, h: float) -> list[float]:
-        """One RK4 step + end-stop projection, with casadi's order of floating-point operations."""
+    def _rk4(self, s: list[float], modes: tuple, inp: tuple, p: tuple, h: float) -> list[float]:
+        """One RK4 step + end-stop projection, with casadi's order of floating-point operations.
+
+        ``inp`` = (leak1, leak2, f_ext), ``p`` the plant part of the parameter vector."""
         f = self._rhs
         h2, h6 = h / 2, h / 6
-        k1 = f(s, modes, leak, p)
-        k2 = f([a + h2 * b for a, b in zip(s, k1)], modes, leak, p)
-        k3 = f([a + h2 * b for a, b in zip(s, k2)], modes, leak, p)
-        k4 = f([a + h * b for a, b in zip(s, k3)], modes, leak, p)
+        k1 = f(s, modes, inp, p)
+        k2 = f([a + h2 * b for a, b in zip(s, k1)], modes, inp, p)
+        k3 = f([a + h2 * b for a, b in zip(s, k2)], modes, inp, p)
+        k4 = f([a + h * b for a, b in zip(s, k3)], modes, inp, p)
         s_new = [a + h6 * (b1 + 2 * b2 + 2 * b3 + b4)
                  for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
         x, v = self._end_stop(s_new, p)
@@ -303,8 +323,8 @@ class NumpyLoop:
 
         Returns
         -------
-        (records, seconds) : records as 16 x n (rows of ``RECORD_NAMES``) and the wall time of
-        the loop (input preparation and record storage included).
+        (records, seconds) : records as n_record x n (rows of ``layout.record_names``) and the
+        wall time of the loop (input preparation and record storage included).
 
         Notes
         -----
@@ -324,19 +344,22 @@ class NumpyLoop:
         start = time.perf_counter()
         ts = setup.sample_time
         p = tuple(float(v) for v in setup.params)
-        h = p[S.PARAMETER_VECTOR.index(S.T_s)] / self.substeps
+        p_plant = p[:N_PLANT]
+        h = p[self.layout.parameter_vector.index(S.T_s)] / self.substeps
         W = sample_inputs(setup.scenario, np.arange(n) * ts).T.tolist()
         s = [float(v) for v in setup.x0[:4]]
         c = [float(v) for v in setup.x0[4:]]
+        nc = self.n_component
         rows = []
         ctrl, rk4 = self._controller, self._rk4
         for w in W:
             out = ctrl(s, c, w, p)
-            c, rc = out[:6], out[6:]
-            rows.append((*s, w[0], *rc))
-            modes, leak = (rc[5], rc[6]), (w[3], w[4])
+            c, rc = out[:nc], out[nc:]
+            # Record layout of step_function: s, x_d, (p1_d .. mode2), next component state.
+            rows.append((*s, w[0], *rc, *c))
+            modes, inp = (rc[5], rc[6]), (w[3], w[4], w[5])
             for _ in range(self.substeps):
-                s = rk4(s, modes, leak, p, h)
+                s = rk4(s, modes, inp, p_plant, h)
         records = np.array(rows, dtype=float).T
         return records, time.perf_counter() - start
 
@@ -554,6 +577,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print()
     print(f"Trajectory agreement over the first {n_py} samples (NumPy loop vs compiled):")
+    _IDX = setup.record_index
     worst = 0.0
     for name in ("x", "p1", "p2"):
         d = max(max_relative_difference(py_records[_IDX[name]], comp.records[_IDX[name]]),
@@ -565,7 +589,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ))
     print(f"    samples with a different valve mode: {modes_differ}; "
           f"agreement {verdict(worst <= AGREEMENT_TOL)} (tolerance {AGREEMENT_TOL:g})")
-    traj = np.vstack([comp.sim_trajectory[name] for name in RECORD_NAMES])
+    traj = np.vstack([comp.sim_trajectory[name] for name in setup.layout.record_names])
     same = traj.shape == comp.decimated.shape and np.array_equal(traj, comp.decimated)
     print(f"    simulate() trajectory identical to the bare chunk-call loop: {same}")
 

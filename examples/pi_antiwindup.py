@@ -36,11 +36,17 @@ t_t instead of letting it integrate an error the valves cannot remove (Astrom & 
 
 from __future__ import annotations
 
-from pneumodel.components import POSITIVE, Bound, Controller, Parameter, State
+from types import SimpleNamespace
+
+import sympy as sp
+
+from pneumodel.components import POSITIVE, Bound, ChamberView, Controller, Parameter, State
+from pneumodel.components.ops import Ops
 
 
-def law(ch, p, s, ops):
-    """PI output and the next integral term of one chamber (sympy expressions, SI)."""
+def law(ch: ChamberView, p: SimpleNamespace, s: SimpleNamespace,
+        ops: Ops) -> tuple[sp.Expr, dict[str, sp.Expr]]:
+    """PI output u [kg/s] and the next integral term q [kg/s] of one chamber (sympy)."""
     e = ch.let("pix_e", ch.p_d - ch.p)  # a named intermediate: computed once in the C code
     u_pi = ch.let("pix_u_pi", p.k_p * e + s.q)
     u = ops.clamp(u_pi, -p.u_max, p.u_max)

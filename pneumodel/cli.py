@@ -1,4 +1,4 @@
-"""Command-line interface: ``pneumodel derive | simulate | tune | compare``.
+"""Command-line interface: pneumodel derive | simulate | tune | compare.
 
 Errors in the input print one line naming the field and its allowed range and exit with 2;
 a run that diverges or leaves physical bounds prints the time and state and exits with 1.
@@ -12,12 +12,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
+from .io import check_output_dir
 from .parameters import ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
 
 
@@ -270,9 +272,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     # Validate everything (and report choices) before any compilation or simulation.
     sc, _, _, notes = prepare(args.controller, args.scenario, preset, params, gains, settings,
                               args.refine)
+    out = args.out or Path("runs") / f"{args.controller}-{sc.name}"
+    check_output_dir(out)
     for note in notes:
         _note(note)
-    out = args.out or Path("runs") / f"{args.controller}-{sc.name}"
 
     task = f"{args.controller} / {sc.name}"
     with _progress() as report:
@@ -296,6 +299,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     job = load_job(args.job)
     solver_options(job)  # validate before any simulation
     out = args.out or Path("runs") / f"tune-{job.name}"
+    check_output_dir(out)
     t0 = time.perf_counter()
 
     def log(msg: str) -> None:
@@ -337,6 +341,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
     if args.jobs is not None and args.jobs < 1:
         raise InputError(f"--jobs = {args.jobs}: allowed range [1, inf)")
+    check_output_dir(args.out)
     sweep = _parse_times(args.sweep_times)
     preset = load_preset(args.preset)
     if args.controllers:
@@ -417,6 +422,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    # SIGTERM unwinds like Ctrl-C (finally blocks run: temporary build folders are removed).
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.command == "derive":
             return _cmd_derive(args)
@@ -428,3 +435,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"pneumodel: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("pneumodel: interrupted; no partial result files written (compare: the finished "
+              "rows are in table.csv)" if args.command == "compare" else
+              "pneumodel: interrupted; no partial result files written", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt

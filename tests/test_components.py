@@ -43,14 +43,15 @@ DRIVER_NAMES = list(drivers())
 def registered():
     """The registry with the example plugin loaded; restored afterwards (other modules load
     copies of the same file, whose name would otherwise be taken)."""
-    saved = (dict(registry._controllers), dict(registry._drivers), list(registry._plugin_paths))
+    controllers()  # built-ins and entry points loaded before the snapshot, not after it
+    tables = (registry._controllers, registry._drivers)
+    saved = [dict(t) for t in tables], list(registry._plugin_paths)
     load_plugin(EXAMPLE)
     yield controllers(), drivers()
-    registry._controllers.clear()
-    registry._controllers.update(saved[0])
-    registry._drivers.clear()
-    registry._drivers.update(saved[1])
-    registry._plugin_paths[:] = saved[2]
+    for table, copy in zip(tables, saved[0]):
+        table.clear()
+        table.update(copy)
+    registry._plugin_paths[:] = saved[1]
 
 
 def _components(registered):
@@ -85,13 +86,9 @@ def test_defaults_thesis_and_tuning_inside_bounds(registered):
                 assert 0 < lo < hi and p.bound.contains(lo) and p.bound.contains(hi), where
 
 
-def _pairs(kind: str):
-    if kind == "controller":
-        return [(c, "relay") for c in CONTROLLER_NAMES]
-    return [(FIXED_CONTROLLER, d) for d in DRIVER_NAMES]
-
-
-PAIRS = list(dict.fromkeys(_pairs("controller") + _pairs("driver")))  # adrc/relay once
+# Every controller with "relay", every driver with FIXED_CONTROLLER (adrc/relay once).
+PAIRS = list(dict.fromkeys([*((c, "relay") for c in CONTROLLER_NAMES),
+                            *((FIXED_CONTROLLER, d) for d in DRIVER_NAMES)]))
 
 
 def _layout(registered, ctrl: str, drv: str) -> Layout:
@@ -176,8 +173,8 @@ def test_smoothed_law_tends_to_exact(registered, ctrl, drv):
 
 PLUGIN = """
 from pneumodel.components import POSITIVE, Controller, Parameter
-COMPONENTS = (Controller(name={name!r}, label="x", description="x", law=lambda ch, p, s, o: (0, {{}}),
-              parameters=({params})),)
+COMPONENTS = (Controller(name={name!r}, label="x", description="x",
+                         law=lambda ch, p, s, o: (0, {{}}), parameters=({params})),)
 """
 
 
@@ -199,6 +196,18 @@ def test_bad_declarations_are_rejected(registered, tmp_path, name, params, messa
         load_plugin(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
     assert controllers() == before  # nothing registered
+
+
+@pytest.mark.xfail(strict=True, reason="registry.register inserts each component before "
+                   "validating the next: a file's valid components stay registered")
+def test_a_rejected_file_registers_nothing(registered, tmp_path):
+    good = PLUGIN.format(name="good-one", params='Parameter("k", "-", "k"),')
+    bad = PLUGIN.format(name="bad-one", params='Parameter("k", "-", "k", POSITIVE, default=-1.),')
+    path = tmp_path / "partial.py"
+    path.write_text(good + bad.replace("COMPONENTS = (", "COMPONENTS = COMPONENTS + ("))
+    with pytest.raises(PluginError, match="bad-one.k: default"):
+        load_plugin(path)
+    assert "good-one" not in controllers()
 
 
 def _loose(law, states=()) -> Controller:

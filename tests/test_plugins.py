@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from pneumodel.cli import main
-from pneumodel.components import registry
+from pneumodel.components import controllers, registry
 from pneumodel.simulation.runner import SimulationFailure, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -37,13 +37,14 @@ SETTLE_TOL = 2e-4
 
 @pytest.fixture(autouse=True)
 def fresh_registry():
-    saved = (dict(registry._controllers), dict(registry._drivers), list(registry._plugin_paths))
+    controllers()  # built-ins and entry points loaded before the snapshot, not after it
+    tables = (registry._controllers, registry._drivers)
+    saved = [dict(t) for t in tables], list(registry._plugin_paths)
     yield
-    registry._controllers.clear()
-    registry._controllers.update(saved[0])
-    registry._drivers.clear()
-    registry._drivers.update(saved[1])
-    registry._plugin_paths[:] = saved[2]
+    for table, copy in zip(tables, saved[0]):
+        table.clear()
+        table.update(copy)
+    registry._plugin_paths[:] = saved[1]
 
 
 @pytest.fixture
@@ -79,7 +80,6 @@ def test_simulate_plugin(plugin, scenario, tmp_path):
     assert math.isfinite(m["iae_position_m_s"]) and m["iae_position_m_s"] > 0
 
 
-@pytest.mark.slow
 def test_compare_plugin_with_adrc(plugin, scenario, tmp_path):
     out = tmp_path / "cmp"
     assert main(["compare", "--plugin", str(plugin), "--controllers", "pi-example,adrc",
@@ -92,7 +92,6 @@ def test_compare_plugin_with_adrc(plugin, scenario, tmp_path):
     assert all(math.isfinite(float(r["iae_position_m_s"])) and not r["failure"] for r in mine)
 
 
-@pytest.mark.slow
 def test_tune_plugin(plugin, tmp_path):
     job = plugin.parent / "pi_tune.toml"
     shutil.copy(EXAMPLES / "pi_tune.toml", job)
@@ -166,7 +165,6 @@ COMPONENTS = (
 """
 
 
-@pytest.mark.slow
 def test_settling_tolerance_rejects_wrong_laws(tmp_path, step):
     path = tmp_path / "wrong.py"
     path.write_text(WRONG)

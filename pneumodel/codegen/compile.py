@@ -114,7 +114,17 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
     if not compiled:
         return BuildResult(function, "vm")
     name = function.name()
-    target = cache_dir() / f"{name}-{cache_key(name, fingerprint)}.so"
+    try:
+        directory = cache_dir()
+        target = directory / f"{name}-{cache_key(name, fingerprint)}.so"
+        if not target.exists() and not os.access(directory, os.W_OK):
+            raise PermissionError(f"cache folder {directory} is not writable")
+    except OSError as exc:
+        # A cache that cannot be written is no reason to fail: the VM runs the same model.
+        warnings.warn(f"cannot use the compiled-code cache ({exc}); using the (slower) casadi "
+                      f"VM instead (set PNEUMODEL_CACHE_DIR to a writable folder)",
+                      RuntimeWarning, stacklevel=2)
+        return BuildResult(function, "vm")
     if target.exists():
         return BuildResult(ca.external(name, str(target)), "cache", target)
     # announce may return a context manager (a spinner) that stays open while gcc runs.
@@ -124,7 +134,7 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
                 tempfile.TemporaryDirectory(prefix="pneumodel-cg-") as tmp:
             source = generate_c(function, Path(tmp))
             compile_shared(source, target)
-    except CompilerUnavailable as exc:
+    except (CompilerUnavailable, OSError) as exc:
         warnings.warn(
             f"compiling {name} failed; using the (slower) casadi VM instead: {exc}",
             RuntimeWarning,

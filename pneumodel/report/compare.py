@@ -264,19 +264,34 @@ def run_parallel(
     if n_jobs < 1:
         raise InputError(f"--jobs = {n_jobs}: allowed range [1, inf)")
     results = [None] * len(jobs)
-    if n_jobs == 1:
-        for i, job in enumerate(jobs):
-            results[i] = fn(job)
-            if progress:
-                progress(i + 1, len(jobs))
-        return results
-    with ProcessPoolExecutor(max_workers=n_jobs, initializer=load_plugins,
-                             initargs=(plugin_paths(),)) as pool:
-        futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-        done = 0
-        for future in as_completed(futures):
-            results[futures[future]] = future.result()
-            done += 1
-            if progress:
-                progress(done, len(jobs))
+    try:
+        if n_jobs == 1:
+            for i, job in enumerate(jobs):
+                results[i] = fn(job)
+                if progress:
+                    progress(i + 1, len(jobs))
+            return results
+        with ProcessPoolExecutor(max_workers=n_jobs, initializer=load_plugins,
+                                 initargs=(plugin_paths(),)) as pool:
+            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            done = 0
+            try:
+                for future in as_completed(futures):
+                    results[futures[future]] = future.result()
+                    done += 1
+                    if progress:
+                        progress(done, len(jobs))
+            except KeyboardInterrupt:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    except KeyboardInterrupt:
+        raise Interrupted([r for r in results if r is not None]) from None
     return results
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_parallel`; ``finished`` holds the results completed so far."""
+
+    def __init__(self, finished: list) -> None:
+        super().__init__()
+        self.finished = finished

@@ -8,13 +8,15 @@ from pathlib import Path
 from .compare import (
     SWEEP_SAMPLE_TIMES,
     GainSet,
+    Interrupted,
     jobs_for,
     run_job,
     run_parallel,
     run_sweep_job,
     sweep_jobs,
 )
-from .markdown import render_report, write_report
+from .markdown import render_comparison, render_report, write_report
+from .overview import overview_figures
 from .table import write_table
 from .thesis import evaluate_claims, thesis_matrix
 from .tradeoff import tradeoff_figure
@@ -56,8 +58,14 @@ def write_comparison(
     from ..simulation.scenarios import SCENARIOS
 
     scenarios = tuple(SCENARIOS) if scenarios is None else tuple(scenarios)
-    runs = run_parallel(run_job, jobs_for(gain_sets, scenarios, preset, controllers), jobs,
-                        stage("runs"), announce)
+    try:
+        runs = run_parallel(run_job, jobs_for(gain_sets, scenarios, preset, controllers), jobs,
+                            stage("runs"), announce)
+    except Interrupted as exc:
+        # Keep the finished rows (written atomically); no report or figures from a part.
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_table(exc.finished, out_dir / "table.csv")
+        raise
     sweep = (
         run_parallel(run_sweep_job, sweep_jobs(controllers, sweep_times, preset), jobs,
                      stage("T_s sweep"), announce)
@@ -75,6 +83,11 @@ def write_comparison(
     trade = tradeoff_figure(runs, out_dir / "figures" / "fig_tuning_tradeoff.png")
     if trade is not None:
         figures["fig_tuning_tradeoff"] = trade
-    claims = evaluate_claims(runs) if thesis_matrix(runs) else []
-    write_report(render_report(runs, sweep, claims, figures, out_dir, command), paths["report"])
+    figures.update(overview_figures(runs, out_dir / "figures", gain_sets[0].name))
+    if thesis_matrix(runs):
+        text = render_report(runs, sweep, evaluate_claims(runs), figures, out_dir, command)
+    else:  # another plant, other scenarios or controllers: no thesis claims to judge
+        text = render_comparison(runs, sweep, figures, out_dir, command,
+                                 gain_sets[0].source)
+    write_report(text, paths["report"])
     return {**paths, **figures}

@@ -32,13 +32,33 @@ Choices, and why:
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import sympy as sp
 
-from ..declare import NONNEGATIVE, POSITIVE, Bound, Constant, Controller, Parameter, State
+from ..declare import (
+    NONNEGATIVE,
+    POSITIVE,
+    Bound,
+    ChamberView,
+    Constant,
+    Controller,
+    Parameter,
+    State,
+)
+from ..ops import Ops
 
 
-def law(ch, p, s, ops):
-    """One PI(D) sample: output, clamp, and the conditionally integrated error."""
+def law(ch: ChamberView, p: SimpleNamespace, s: SimpleNamespace,
+        ops: Ops) -> tuple[sp.Expr, dict[str, sp.Expr]]:
+    """One PI(D) sample of chamber ``ch``.
+
+    Returns
+    -------
+    u : clamped mass flow command [kg/s].
+    next states : ``i_e`` [Pa s] (integrated unless the output is saturated and e pushes it
+        further), ``p_prev`` [Pa] and ``d_f`` [Pa/s] for the filtered derivative.
+    """
     e = ch.let("pi_e", ch.p_d - ch.p)
     d = ch.let("pi_d", p.pi_a * s.d_f - (1 - p.pi_a) * (ch.p - s.p_prev) / ch.t_s)
     u_pid = ch.let("u_pid", p.k_p * e + p.k_i * s.i_e + p.k_d * d)

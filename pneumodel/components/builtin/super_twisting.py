@@ -15,19 +15,20 @@ Choices, and why:
   position (with b_min the effective gains would grow by b/b_min, up to L/x_inact ~ 1500).
   With the relay driver only sgn(u) reaches the valves, so b scales u for a threshold or
   another driver, never the valve decision at delta = 0.
-* **Gains** from the standard choice k2 = 1.1 L, k1 = 1.5 sqrt(L) (Levant 1998;
-  Moreno & Osorio 2012) for |dd/dt| <= L. The disturbance is dominated by the volume term
-  f = -k P dV/dt / V; its rate k P (a/x - v^2/x^2) with P ~ 5e5 Pa, a ~ 2e3 m/s^2,
-  v ~ 4 m/s at x ~ 0.03 m is ~ 5e10 Pa/s^2 (the 99th percentile of |df/dt| in the thesis
-  free run is 7e10). L = 5e10 Pa/s^2: k2 = 5.5e10 Pa/s^2, k1 = 1.5 sqrt(L) = 3.4e5 Pa^(1/2)/s.
-* **w is saturated** (the saturated super-twisting algorithm, Seeber & Horn, IEEE L-CSS
-  2019): P_D is clamped to [P_atm, P_s], which a chamber only approaches asymptotically, so
-  sgn(s) keeps one sign for tens of ms and an unbounded w would wind up (k2 x 20 ms ~ 1e9
-  Pa/s) and hold the valve open long after P_D has left the clamp. Under the relay, w shifts
-  the switching surface to s = sgn(w) (w/k1)^2; w_max = 1e8 Pa/s keeps that shift below
-  (w_max/k1)^2 ~ 9e4 Pa, the size of one sample's pressure step at small volumes, while
-  still covering the volume term at rest and in slow motion (|f| < 1e8 Pa/s for v < 2 m/s
-  at mid-stroke).
+* **Gains** from the standard choice k2 = 1.1 L, k1 = 1.5 sqrt(L) (Levant 1998) for
+  |dd/dt| <= L. The disturbance is dominated by the volume term f = -k P dV/dt / V; its
+  rate k P (a/x - v^2/x^2) with P ~ 5e5 Pa, a ~ 2e3 m/s^2, v ~ 4 m/s at x ~ 0.03 m is
+  ~ 5e10 Pa/s^2 (99th percentile of |df/dt| in the thesis ADRC free run: 7e10).
+  L = 5e10 Pa/s^2: k2 = 5.5e10 Pa/s^2, k1 = 1.5 sqrt(L) = 3.4e5 Pa^(1/2)/s.
+* **w is saturated** (saturated super-twisting, Seeber & Horn, IEEE L-CSS 2019). P_D is
+  clamped to [P_atm, P_s], which a chamber only approaches asymptotically, so sgn(s) keeps
+  one sign for tens of ms and an unbounded w winds up (k2 x 20 ms ~ 1e9 Pa/s). Under the
+  relay, w shifts the switching surface to s = sgn(w) (w/k1)^2; w_max = 1e8 Pa/s keeps that
+  shift below (w_max/k1)^2 ~ 9e4 Pa, one sample's pressure step at small volumes, and still
+  covers the volume term in slow motion (|f| < 2e7 Pa/s for v < 2 m/s at mid-stroke).
+  Measured on the thesis free run: w_max >= 1e9 drives the piston into the end stop
+  (failure at t = 0.23 s), 3e8 doubles the RMS pressure error, 1e7 raises the mean position
+  error eightfold (-3.8e-6 -> 2.9e-5 m).
 * **|s|^(1/2) sgn(s)** is exact in the exact flavour. In the smooth flavour it is
   s / (s^2 + eps^2)^(1/4), eps = law_width * pressure_scale: analytic, odd, increasing, with
   the finite slope eps^(-1/2) at 0 (sqrt(ops.abs(s)) would have an infinite slope at 0 and
@@ -38,22 +39,35 @@ Choices, and why:
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import sympy as sp
 
 from ...symbolic.symbols import law_width
-from ..declare import POSITIVE, Controller, Parameter, State
+from ..declare import POSITIVE, ChamberView, Controller, Parameter, State
+from ..ops import Ops
 
 
-def signed_sqrt(s, scale, ops):
-    """|s|^(1/2) sgn(s) [Pa^(1/2)]: exact, or regularised over law_width * scale [Pa]."""
+def signed_sqrt(s: sp.Expr, scale: sp.Expr, ops: Ops) -> sp.Expr:
+    """|s|^(1/2) sgn(s) [Pa^(1/2)] of a pressure ``s`` [Pa].
+
+    Exact with ``ops`` exact; smoothed, s / (s^2 + eps^2)^(1/4) with eps = law_width * scale
+    [Pa], with ``ops`` smooth (see the module docstring)."""
     if ops.smooth:
         eps = law_width * scale
         return s / (s**2 + eps**2) ** sp.Rational(1, 4)
     return ops.sign(s) * sp.sqrt(ops.abs(s))
 
 
-def law(ch, p, s, ops):
-    """One STA sample: u from this sample's s, and the discrete (Euler) integral of w."""
+def law(ch: ChamberView, p: SimpleNamespace, s: SimpleNamespace,
+        ops: Ops) -> tuple[sp.Expr, dict[str, sp.Expr]]:
+    """One STA sample of chamber ``ch``.
+
+    Returns
+    -------
+    u : mass flow command [kg/s] from this sample's s = P - P_D.
+    next states : ``{"w": ...}`` [Pa/s], the saturated Euler step of the integral.
+    """
     sigma = ch.let("sta_s", ch.p - ch.p_d)
     u = (-p.k1 * signed_sqrt(sigma, ch.pressure_scale, ops) + s.w) / ch.b
     w_next = ops.clamp(s.w - ch.t_s * p.k2 * ops.sign(sigma, ch.pressure_scale),
@@ -73,7 +87,7 @@ COMPONENTS = (
             Parameter("k2", "Pa/s^2", "gain of the integral of sgn(s) (1.1 L)", POSITIVE,
                       default=5.5e10, tuning=(1.0e8, 1.0e13)),
             Parameter("w_max", "Pa/s", "saturation of the integral state w", POSITIVE,
-                      default=1.0e8, tuning=(1.0e6, 1.0e10)),
+                      default=1.0e8, tuning=(1.0e6, 3.0e8)),
         ),
         states=(
             State("w", "Pa/s", "integral term of the STA (estimate of -d, d = f - dP_D/dt)",
