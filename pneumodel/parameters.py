@@ -391,6 +391,10 @@ def load_preset(path: str | Path | None = None) -> Preset:
         current = base
     merged: dict[str, Any] = {}
     for doc, _ in reversed(layers):
+        sim = doc.get("simulation", {})
+        if "sample_time" in sim and "substeps" not in sim:
+            # substeps chosen for the base's T_s are wrong for another: choose them again.
+            merged.get("simulation", {}).pop("substeps", None)
         merged = _merge(merged, {k: v for k, v in doc.items() if k in _PRESET_TABLES})
     plant, impedance = merged.get("plant", {}), merged.get("impedance", {})
     overlap = set(plant) & set(impedance)

@@ -43,15 +43,9 @@ DRIVER_NAMES = list(drivers())
 def registered():
     """The registry with the example plugin loaded; restored afterwards (other modules load
     copies of the same file, whose name would otherwise be taken)."""
-    controllers()  # built-ins and entry points loaded before the snapshot, not after it
-    tables = (registry._controllers, registry._drivers)
-    saved = [dict(t) for t in tables], list(registry._plugin_paths)
-    load_plugin(EXAMPLE)
-    yield controllers(), drivers()
-    for table, copy in zip(tables, saved[0]):
-        table.clear()
-        table.update(copy)
-    registry._plugin_paths[:] = saved[1]
+    with registry.isolated():
+        load_plugin(EXAMPLE)
+        yield controllers(), drivers()
 
 
 def _components(registered):
@@ -198,8 +192,6 @@ def test_bad_declarations_are_rejected(registered, tmp_path, name, params, messa
     assert controllers() == before  # nothing registered
 
 
-@pytest.mark.xfail(strict=True, reason="registry.register inserts each component before "
-                   "validating the next: a file's valid components stay registered")
 def test_a_rejected_file_registers_nothing(registered, tmp_path):
     good = PLUGIN.format(name="good-one", params='Parameter("k", "-", "k"),')
     bad = PLUGIN.format(name="bad-one", params='Parameter("k", "-", "k", POSITIVE, default=-1.),')

@@ -12,9 +12,9 @@ import sympy as sp
 
 from pneumodel.derive import Derivation, check_equal, render_record, run_derivations
 from pneumodel.symbolic import symbols as S
-from pneumodel.symbolic.layout import gain_symbols
 from pneumodel.symbolic.controllers import eso_gains_discrete
 from pneumodel.symbolic.impedance import desired_force
+from pneumodel.symbolic.layout import gain_symbols
 from pneumodel.symbolic.plant import pressure_rate
 
 DERIVATIONS = Path(__file__).resolve().parents[1] / "derivations"

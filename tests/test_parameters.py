@@ -148,4 +148,5 @@ def test_partial_presets_layer_on_their_base(tmp_path):
     child.write_text('base = "mine.toml"\n[simulation]\nsample_time = 2e-6\n')
     c = load_preset(child)
     assert c.parameters.mass == 0.5 and c.simulation.sample_time == 2e-6
+    assert c.simulation.substeps is None  # the thesis's 2 substeps belong to its 1 us
     assert c.lineage == ("thesis", str(mine), str(child))

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from pneumodel.cli import main
-from pneumodel.components import controllers, registry
+from pneumodel.components import registry
 from pneumodel.simulation.runner import SimulationFailure, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -37,14 +37,8 @@ SETTLE_TOL = 2e-4
 
 @pytest.fixture(autouse=True)
 def fresh_registry():
-    controllers()  # built-ins and entry points loaded before the snapshot, not after it
-    tables = (registry._controllers, registry._drivers)
-    saved = [dict(t) for t in tables], list(registry._plugin_paths)
-    yield
-    for table, copy in zip(tables, saved[0]):
-        table.clear()
-        table.update(copy)
-    registry._plugin_paths[:] = saved[1]
+    with registry.isolated():
+        yield
 
 
 @pytest.fixture

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneumodel.symbolic.layout import layout_of
 from pneumodel.report.compare import VALVE_WINDOWS, RunSummary, SweepPoint
 from pneumodel.report.markdown import FIGURE_CAPTIONS
 from pneumodel.report.thesis_figures import FIGURE_KEYS, thesis_figures
+from pneumodel.symbolic.layout import layout_of
 
 # The report's captions are the documented list (plus the sweep, which the report shows apart).
 EXPECTED_KEYS = [key for key, _ in FIGURE_CAPTIONS] + ["fig_ts_sweep"]

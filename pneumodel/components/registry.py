@@ -22,7 +22,8 @@ import importlib.util
 import os
 import pkgutil
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from .declare import NAMED_CHAMBER_VALUES, Controller, Driver
 
 __all__ = [
     "PluginError", "ENTRY_POINT_GROUP", "controllers", "drivers", "get_controller", "get_driver",
-    "load_plugin", "load_plugins", "plugin_paths", "register",
+    "load_plugin", "load_plugins", "plugin_paths", "register", "isolated",
 ]
 
 ENTRY_POINT_GROUP = "pneumodel.components"
@@ -102,22 +103,44 @@ def _check_declaration(component, where: str) -> None:
 
 
 def register(components: Iterable, where: str) -> list[str]:
-    """Register declared components; ``where`` names their origin for messages."""
+    """Register declared components; ``where`` names their origin for messages.
+
+    All or nothing: every declaration and name is checked before any is registered, so a
+    file with one bad component leaves the registry as it was.
+    """
     try:
         items = list(components)
     except TypeError:
         raise PluginError(f"{where}: COMPONENTS must be a sequence of components") from None
-    names = []
+    batch: dict[tuple[str, str], object] = {}
     for component in items:
         _check_declaration(component, where)
         table = _controllers if isinstance(component, Controller) else _drivers
-        other = table.get(component.name)
+        key = (component.kind, component.name)
+        other = table.get(component.name) or batch.get(key)
         if other is not None and other is not component:
             raise PluginError(f"{where}: {component.kind} name '{component.name}' is taken "
                               f"(by {other.origin})")
-        table[component.name] = component
-        names.append(component.name)
-    return names
+        batch[key] = component
+    for (kind, name), component in batch.items():
+        (_controllers if kind == "controller" else _drivers)[name] = component
+    return [name for _, name in batch]
+
+
+@contextmanager
+def isolated() -> Iterator[None]:
+    """Run a block with its own copy of the registry: components and plugin files loaded
+    inside are forgotten afterwards (tests; a program that loads plugins temporarily)."""
+    _ensure_loaded()
+    saved = dict(_controllers), dict(_drivers), list(_plugin_paths)
+    try:
+        yield
+    finally:
+        _controllers.clear()
+        _controllers.update(saved[0])
+        _drivers.clear()
+        _drivers.update(saved[1])
+        _plugin_paths[:] = saved[2]
 
 
 def _with_origin(components, where: str):

@@ -12,16 +12,19 @@ Choices, and why:
 * **Gains in SI**, on the mass flow: k_p [kg/(s Pa)], k_i [kg/(s^2 Pa)], k_d [kg/Pa].
   k_p = omega_c / b_min = 5e4 / 2.5e9 = 2e-5 kg/(s Pa): the proportional part is the ADRC
   law of the thesis without the observer (same bandwidth on the slowest chamber).
-  k_i = k_p / T_i with T_i = 2 ms = 1e-2 kg/(s^2 Pa): a few times faster than the
-  impedance target's slow pole (1/128 rad/s ~ 8 ms), so a pressure offset (valve asymmetry,
-  the volume term at rest, a leak) is removed within one step of the reference without
-  slowing the impedance response. k_d = 0 by default: the pressure measurement already
-  switches every sample (on/off valves), so a derivative only amplifies that chatter; it is
-  kept, on the measurement (-dP/dt: no kick when P_D jumps with the reference) and with a
-  first-order filter t_f = 20 us, for users who add a proportional valve.
+  k_i = k_p / T_i = 1e-2 kg/(s^2 Pa) with T_i = 2 ms: a few times faster than the
+  impedance target's slow pole (1 / (128 rad/s) ~ 8 ms), so a pressure offset (valve
+  asymmetry, the volume term at rest, a leak) is removed within one step of the reference
+  without slowing the impedance response (thesis free run: k_i = 0 gives a mean position
+  error of 2.8e-5 m, k_i = 1e-2 gives -2.0e-6 m, as ADRC). k_d = 0 by default: the measured
+  pressure jumps every sample (on/off valves), so a derivative amplifies that chatter
+  (k_d = 1e-9 kg/Pa: RMS pressure error 20 -> 31 kPa); it is kept, on the measurement
+  (-dP/dt: no kick when P_D jumps with the reference) and filtered (t_f = 20 us), for
+  users of drivers that use the magnitude of u.
 * **u_max = 2.2 kg/s**, the choked flow C_f A_v C1 P_s / sqrt(T) of the thesis valve (80 mm
   orifice at 758 kPa): the largest flow a valve can deliver, so a command beyond it is not
-  delivered and must not be integrated.
+  delivered and must not be integrated. (With the relay driver only sgn(u) reaches the
+  valves; the clamp then bounds the integral, and the magnitude for other drivers.)
 * **Anti-windup by conditional integration** (clamping; Astrom & Hagglund 2006, 3.5):
   integration stops while the unclamped output is beyond +-u_max *and* e has its sign. The
   desired pressures are clamped to [P_atm, P_s] and a chamber only approaches those limits,
