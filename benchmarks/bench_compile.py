@@ -28,7 +28,9 @@ run
     The time per RK4 substep is the time per sample / n (the controller's share included).
 
 Then the ratios: gcc time at 100 and 1000 substeps vs at 2, time per substep looped (n = 8)
-vs inlined (n = 4), and the stability bound of :func:`pneumodel.simulation.stability.
+vs inlined (n = 4); the same n = 4 and 8 built in both forms (``functions.UNROLL_MAX`` set to n
+and to 1 in this process, each form in its own cache), which compares the loop with inlining at
+equal work; and the stability bound of :func:`pneumodel.simulation.stability.
 choose_substeps` for the thesis preset at T_s = 1 us and 1 ms.
 
 It is a script, not a test: nothing is asserted. Run ``python benchmarks/bench_compile.py``
@@ -47,6 +49,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,10 +66,14 @@ from pneumodel.simulation.stability import choose_substeps
 CONTROLLERS = ("adrc", "smc")
 SUBSTEPS = (2, 4, 8, 100, 1000, 10_000)
 SCENARIO = "free"
+#: Sizes built both inlined and looped for a same-n comparison.
+SAME_N = (4, 8)
 #: At most this many RK4 substeps (samples x n) per timed run; larger n run fewer samples
 #: (never fewer than one chunk), so that n = 10 000 stays a few seconds.
 SUBSTEP_BUDGET = 100_000_000
 GNU_TIME = "/usr/bin/time"
+#: Timed runs shorter than this [s] are repeated 3 x --repeats times.
+CHEAP_RUN_S = 0.5
 
 
 def clear_function_caches() -> None:
@@ -150,14 +157,11 @@ class Row:
     c_bytes: int
     c_lines: int
     gcc: CompileResult
+    looped: bool = False
     samples: int = 0
     simulate_build_s: float | None = None
     run_times_s: list[float] = dataclasses.field(default_factory=list)
     build_origin: str = ""
-
-    @property
-    def looped(self) -> bool:
-        return self.substeps > UNROLL_MAX
 
     @property
     def us_per_sample(self) -> float | None:
@@ -181,7 +185,8 @@ def measure_build(controller: str, n: int, use_gnu_time: bool) -> Row:
         codegen_s = time.perf_counter() - start
         text = source.read_text()
         gcc = compile_measured(source, Path(tmp) / f"{function.name()}.so", use_gnu_time)
-    return Row(controller, n, graph_s, codegen_s, len(text.encode()), text.count("\n"), gcc)
+    return Row(controller, n, graph_s, codegen_s, len(text.encode()), text.count("\n"), gcc,
+               looped=n > F.UNROLL_MAX)
 
 
 def samples_for(n: int, requested: int) -> int:
@@ -207,8 +212,11 @@ def measure_run(row: Row, requested_samples: int, repeats: int) -> None:
     row.build_origin = result.info["build"]
     row.simulate_build_s = total - result.metrics["wall_time_s"]
     row.run_times_s = [result.metrics["wall_time_s"]]
-    # Repeat only cheap runs (the first one pays page faults of the fresh library).
-    for _ in range(repeats - 1 if row.run_times_s[0] < 2.0 else 0):
+    # Repeat only affordable runs (the first one pays page faults of the fresh library); the
+    # cheap ones (inlined, a few ms) three times as often: their differences are small.
+    first = row.run_times_s[0]
+    extra = 3 * repeats - 1 if first < CHEAP_RUN_S else repeats - 1 if first < 2.0 else 0
+    for _ in range(extra):
         result = simulate(row.controller, scenario, settings={"substeps": n})
         row.run_times_s.append(result.metrics["wall_time_s"])
 
@@ -254,24 +262,77 @@ def print_ratios(rows: Sequence[Row], controllers: Sequence[str]) -> None:
                   f"{eight.ns_per_substep / four.ns_per_substep:.2f} (controller share included)")
         if not (two and four and two.us_per_sample and four.us_per_sample):
             continue
-        # Marginal cost of one more inlined substep; what is left of a sample at n = 0 is the
-        # controller plus the runner's per-sample work, to take out of the per-substep times.
+        # Marginal cost of one more inlined substep (the controller's share cancels out). The
+        # difference is small against the noise: the same-n table measures this directly.
         marginal = (four.us_per_sample - two.us_per_sample) / 2
-        rest = two.us_per_sample - 2 * marginal
-        print(f"    marginal time per substep, inlined (n = 2 -> 4): {marginal * 1e3:.1f} ns; "
-              f"rest of a sample (controller + runner, extrapolated to n = 0): "
-              f"{rest * 1e3:.0f} ns")
-        if eight and eight.us_per_sample:
-            net_8 = (eight.us_per_sample - rest) / 8
-            net_4 = (four.us_per_sample - rest) / 4
-            print(f"    time per substep without that rest, looped (n = 8) / inlined (n = 4): "
-                  f"{net_8 * 1e3:.1f} / {net_4 * 1e3:.1f} ns = {net_8 / net_4:.2f}")
+        print(f"    marginal time per substep, inlined (n = 2 -> 4): {marginal * 1e3:.1f} ns")
         loop_rows = [r for r in rows if r.controller == c and r.looped and r.us_per_sample]
         if len(loop_rows) >= 2:
             a, b = loop_rows[0], loop_rows[-1]
             print(f"    marginal time per substep, looped (n = {a.substeps} -> {b.substeps}): "
                   f"{(b.us_per_sample - a.us_per_sample) * 1e3 / (b.substeps - a.substeps):.1f}"
                   f" ns")
+
+
+@contextmanager
+def forced_unroll_max(value: int, cache_root: str):
+    """Build with ``functions.UNROLL_MAX = value`` (this process only), in its own cache.
+
+    The model fingerprint does not contain UNROLL_MAX, so a library built in the other form
+    would be found under the same cache key: each form gets its own ``PNEUMODEL_CACHE_DIR``.
+    """
+    saved, saved_dir = F.UNROLL_MAX, os.environ["PNEUMODEL_CACHE_DIR"]
+    F.UNROLL_MAX = value
+    os.environ["PNEUMODEL_CACHE_DIR"] = os.path.join(cache_root, f"unroll-max-{value}")
+    clear_function_caches()
+    try:
+        yield
+    finally:
+        F.UNROLL_MAX = saved
+        os.environ["PNEUMODEL_CACHE_DIR"] = saved_dir
+        clear_function_caches()
+
+
+def measure_same_n(controllers: Sequence[str], sizes: Sequence[int], samples: int,
+                   repeats: int, use_gnu_time: bool, cache_root: str) -> list[Row]:
+    """Each n of ``sizes`` both inlined and looped (UNROLL_MAX forced to n and to 1)."""
+    rows = []
+    for c in controllers:
+        for n in sizes:
+            for unroll_max in (n, 1):
+                with forced_unroll_max(unroll_max, cache_root):
+                    form = "loop" if n > unroll_max else "inlined"
+                    print(f"{c}, n = {n} {form}: build and run ...", end="", flush=True)
+                    row = measure_build(c, n, use_gnu_time)
+                    measure_run(row, samples, repeats)
+                    print(f" {row.us_per_sample:.3f} us/sample", flush=True)
+                    rows.append(row)
+    return rows
+
+
+def print_same_n(rows: Sequence[Row]) -> None:
+    table = [["controller", "substeps", "plant steps", "C [kB]", "gcc [s]", "gcc peak [MiB]",
+              "us/sample", "ns/substep", "loop / inlined"]]
+    for r in rows:
+        ratio = ""
+        if r.looped:
+            inl = next(q for q in rows if q.controller == r.controller
+                       and q.substeps == r.substeps and not q.looped)
+            ratio = f"{r.us_per_sample / inl.us_per_sample:.2f}"
+        table.append([r.controller, str(r.substeps), "loop" if r.looped else "inlined",
+                      f"{r.c_bytes / 1000:.1f}", f"{r.gcc.seconds:.2f}",
+                      f"{r.gcc.peak_kib / 1024:.1f}", _f(r.us_per_sample, ".3f"),
+                      _f(r.ns_per_substep, ".1f"), ratio])
+    print_table(table)
+    for c in dict.fromkeys(r.controller for r in rows):
+        pairs = {(r.substeps, r.looped): r.us_per_sample for r in rows if r.controller == c}
+        ns = sorted({n for n, _ in pairs})
+        if len(ns) >= 2:
+            a, b = ns[0], ns[-1]
+            inl = (pairs[(b, False)] - pairs[(a, False)]) / (b - a) * 1e3
+            loop = (pairs[(b, True)] - pairs[(a, True)]) / (b - a) * 1e3
+            print(f"{c}: marginal time per substep (n = {a} -> {b}): inlined {inl:.1f} ns, "
+                  f"looped {loop:.1f} ns")
 
 
 def print_stability() -> None:
@@ -300,6 +361,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=None,
                         help="timed runs per row, best reported (default 3, quick 1)")
     parser.add_argument("--no-run", action="store_true", help="build measurements only")
+    parser.add_argument("--no-same-n", action="store_true",
+                        help="skip the same-n comparison (n = 4 and 8, both inlined and looped)")
     parser.add_argument("--rusage", action="store_true",
                         help="measure gcc with RUSAGE_CHILDREN even if /usr/bin/time exists")
     args = parser.parse_args(argv)
@@ -338,6 +401,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                           end="")
                 print(flush=True)
                 rows.append(row)
+        same_n: list[Row] = []
+        if not (args.no_run or args.no_same_n):
+            print()
+            print("Same n in both forms (functions.UNROLL_MAX set in this process only):")
+            same_n = measure_same_n(controllers, SAME_N, samples, repeats, use_gnu_time, cache)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
 
@@ -350,6 +418,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print()
     print("Ratios:")
     print_ratios(rows, controllers)
+    if same_n:
+        print()
+        print("Same n, inlined and looped (UNROLL_MAX forced to n, then to 1):")
+        print_same_n(same_n)
     print()
     print("Stability bound (thesis preset, substeps=None, choose_substeps):")
     print_stability()

@@ -90,9 +90,9 @@ def thesis_gain_set() -> GainSet:
 
 
 def _recorded_preset(doc: dict) -> str | None:
-    """The preset a result file was made with: metrics.json settings.preset, result.json
-    job.preset."""
-    return (doc.get("settings") or {}).get("preset") or (doc.get("job") or {}).get("preset")
+    """The preset a result file was made with: result.json ``preset`` (resolved against the
+    job file), metrics.json ``settings.preset``."""
+    return doc.get("preset") or (doc.get("settings") or {}).get("preset")
 
 
 def _same_preset(recorded: str, preset: Preset) -> bool:

@@ -21,7 +21,8 @@ _OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad":
 def overview_figures(runs: list[RunSummary], out_dir: Path, gain_set: str) -> dict[str, Path]:
     """``fig_controllers_SCENARIO.png`` for each scenario of ``gain_set``'s runs: the position
     of every controller against the reference [mm], and IAE [mm s] against valve switches per
-    second [1/s]. Failed runs are listed in the title, not drawn."""
+    second [1/s] (other gain sets as open squares). Failed runs are listed in the title, not
+    drawn."""
     out: dict[str, Path] = {}
     scenarios = list(dict.fromkeys(r.scenario for r in runs if r.gain_set == gain_set))
     for scenario in scenarios:
@@ -47,7 +48,15 @@ def overview_figures(runs: list[RunSummary], out_dir: Path, gain_set: str) -> di
             ax.legend(**_OUTSIDE)
             ax.set_title(f"(a) position — scenario '{scenario}', gain set '{gain_set}'",
                          loc="left")
+            for r in runs:  # other gain sets (tuned results) of the same controllers
+                if r.gain_set != gain_set and r.scenario == scenario and r.failure is None:
+                    bx.plot(r.metrics["switches_per_second"],
+                            r.metrics["iae_position_m_s"] * 1e3, "s", ms=7, mfc="none", mew=1.6,
+                            color=line_style(r.controller)["color"],
+                            label=f"{label(r.controller)}, {r.gain_set}")
+            bx.legend(fontsize=7, loc="best")
             bx.set_xscale("log")
+            bx.set_yscale("log")
             bx.set_xlabel("valve on-switches per second [1/s] (all 4 valves)")
             bx.set_ylabel("IAE of x − x_d [mm s]")
             bx.set_title("(b) tracking against switching", loc="left")

@@ -255,8 +255,10 @@ def _continuation(exact, sur: SurrogateObjective, z: np.ndarray, lo: np.ndarray,
             # No normaliser at this width: the stage is skipped and recorded as such.
             ev = exact.evaluate(exact.gains_from_log(z))
             stages.append(Stage(rel * sur.u_scale, float("nan"), ev.cost, ev.gains,
-                                f"skipped: surrogate diverged at the thesis gains ({exc})", 0,
+                                f"skipped: surrogate diverged at the reference gains ({exc})", 0,
                                 time.perf_counter() - t0, start_index))
+            if progress is not None:  # said in the log, not only in result.json
+                progress(start_index, k, stages[-1].valve_width, float("nan"), ev.cost)
             continue
         sur.task = (f"start {start_index + 1} stage {k + 1}/{len(relative_widths)} "
                     f"(valve width {sur.widths[0]:.3g} kg/s) rollouts")

@@ -137,7 +137,9 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                                  progress=lambda i, k, w, js, je: log(
                                      f"start {i + 1}/{opts.starts}, gradient stage "
                                      f"{k + 1}/{len(widths)}: valve width {w:.3g} kg/s, "
-                                     f"surrogate J {js:.4f}, exact J {je:.4f}"))
+                                     + (f"surrogate J {js:.4f}, exact J {je:.4f}" if js == js
+                                        else "SKIPPED: the surrogate diverges at the "
+                                             "reference gains at this width (see result.json)")))
             doc["tuned"] = _evaluation_doc(exact.evaluate(grad.gains))
             doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s,
                                "source": grad.source, "start_points": grad.start_points,
