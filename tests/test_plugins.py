@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from pneumodel.cli import main
-from pneumodel.components import registry
+from pneumodel.components import controllers, registry
 from pneumodel.simulation.runner import SimulationFailure, simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -165,3 +165,48 @@ def test_settling_tolerance_rejects_wrong_laws(tmp_path, step):
     registry.load_plugin(path)
     for name in ("w-hold", "w-flip"):
         assert _final_error(name, step) > 10 * SETTLE_TOL, name
+
+
+ENTRY_POINT_MODULE = '''
+from pneumodel.components import POSITIVE, Controller, Parameter
+
+
+def law(ch, p, s, ops):
+    return p.k * (ch.p_d - ch.p), {}
+
+
+COMPONENTS = (Controller(name="{name}", label="EP", description="from an entry point",
+                         parameters=(Parameter("k", "kg/(s Pa)", "gain", POSITIVE,
+                                               default=2e-5),), law=law),)
+'''
+
+
+def _installed_package(root: Path, name: str) -> None:
+    """A minimal installed distribution on sys.path, registering ``name`` under the
+    entry-point group pneumodel.components (what `pip install` of a plugin package leaves)."""
+    module = f"ep_{name.replace('-', '_')}"
+    (root / f"{module}.py").write_text(ENTRY_POINT_MODULE.replace("{name}", name))
+    info = root / f"{module}-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(f"[pneumodel.components]\n{name} = {module}\n")
+
+
+def test_installed_packages_are_discovered_through_entry_points(tmp_path, monkeypatch):
+    import importlib
+    import sys
+
+    _installed_package(tmp_path, "ep-ctrl")
+    _installed_package(tmp_path, "ep-blocked")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.invalidate_caches()
+    monkeypatch.setitem(registry._state, "entry_points", False)
+    monkeypatch.setenv("PNEUMODEL_BLOCK_PLUGINS", "ep-blocked")
+    names = controllers()
+    assert names["ep-ctrl"].origin.startswith("entry point ep-ctrl")
+    assert "ep-blocked" not in names  # blocked by name
+    assert sys.modules["ep_ep_ctrl"]  # imported only because it was discovered
+    monkeypatch.setitem(registry._state, "entry_points", False)
+    monkeypatch.setenv("PNEUMODEL_NO_ENTRY_POINTS", "1")
+    registry._controllers.pop("ep-ctrl")
+    assert "ep-ctrl" not in controllers()  # discovery switched off
