@@ -92,10 +92,25 @@ def compile_shared(source: Path, target: Path) -> None:
         raise CompilerUnavailable("no C compiler found (tried $CC, gcc, cc)")
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     cmd = [cc[0], *CFLAGS, str(source), "-o", str(tmp), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    # The compiler's own temporary files go beside the source (a folder that is removed on
+    # every exit path), not into the system temp folder.
+    env = {**os.environ, "TMPDIR": str(source.parent)}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    try:
+        _, stderr = proc.communicate()
+    except BaseException:  # Ctrl-C, SIGTERM: stop gcc (it removes its files), then clean up
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        tmp.unlink(missing_ok=True)
+        raise
     if proc.returncode != 0:
         tmp.unlink(missing_ok=True)
-        raise CompilerUnavailable(f"{' '.join(cmd)} failed: {proc.stderr.strip()[:500]}")
+        raise CompilerUnavailable(f"{' '.join(cmd)} failed: {stderr.strip()[:500]}")
     os.replace(tmp, target)
 
 
