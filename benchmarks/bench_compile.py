@@ -19,7 +19,7 @@ gcc
     ``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss`` afterwards (the compiler driver waits for
     cc1, so its peak is included either way);
 run
-    the time per controller sample of the compiled loop: ``simulate(controller, free',
+    the time per controller sample of the compiled loop: ``simulate(controller, "free",
     settings={"substeps": n})`` on scenario ``free`` truncated to ``--samples`` samples (a
     multiple of ``CHUNK``: the runner always evaluates whole chunks), best of ``--repeats``
     values of ``metrics["wall_time_s"]`` (simulation without the build). ``PNEUMODEL_CACHE_DIR``
@@ -34,7 +34,8 @@ equal work; and the stability bound of :func:`pneumodel.simulation.stability.
 choose_substeps` for the thesis preset at T_s = 1 us and 1 ms.
 
 It is a script, not a test: nothing is asserted. Run ``python benchmarks/bench_compile.py``
-(full) or ``--quick`` (ADRC only, n = 2, 4, 8, 100, one chunk, one repeat).
+(full) or ``--quick`` (ADRC only, n = 2, 4, 8, 100, one chunk of samples, a third of the
+repeats).
 """
 
 from __future__ import annotations
@@ -349,7 +350,7 @@ def print_stability() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
-                        help="ADRC only, n = 2, 4, 8, 100, one chunk of samples, one repeat")
+                        help="ADRC only, n = 2, 4, 8, 100, one chunk of samples, --repeats 1")
     parser.add_argument("--controllers", nargs="+", default=None,
                         help=f"controllers (default {' '.join(CONTROLLERS)})")
     parser.add_argument("--substeps", nargs="+", type=int, default=None,

@@ -227,7 +227,8 @@ def model_fingerprint(options: ModelOptions) -> str:
     e = controller_sample(layout, options.eso_input, options.impedance_form)
     plant = Program()
     rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant, S.f_ext)
-    parts = [SCHEME_VERSION, options.tag(), *layout.fingerprint_parts(), *plant.to_strings(),
+    parts = [SCHEME_VERSION, options.tag(), f"inlined substeps <= {UNROLL_MAX}",
+             *layout.fingerprint_parts(), *plant.to_strings(),
              *e.program.to_strings()]
     parts += [sp.srepr(x) for x in (*rhs, *end_stop_projection(S.x, S.v), *e.outputs())]
     parts += [f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items()]
