@@ -204,9 +204,15 @@ class Preset:
         return out
 
 
-def check_controller(controller: str) -> None:
-    """Raise :class:`InputError` unless ``controller`` is a registered controller."""
-    get_controller(controller)
+def check_controller(controller: Any, where: str = "") -> None:
+    """Raise :class:`InputError` unless ``controller`` is a registered controller's name;
+    ``where`` (e.g. ``"job."``) prefixes the message."""
+    if not isinstance(controller, str):
+        raise InputError(f"{where}controller: expected one of {', '.join(controllers())}")
+    try:
+        get_controller(controller)
+    except InputError as exc:
+        raise InputError(f"{where}{exc}") from None
 
 
 def _validate_parameters(raw: Mapping[str, Any]) -> Parameters:

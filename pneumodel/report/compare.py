@@ -119,12 +119,7 @@ def load_gain_set(path: str | Path, preset: Preset | None = None) -> GainSet:
         raise InputError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
     preset = preset or load_preset()
     controller = doc.get("controller")
-    if not isinstance(controller, str):
-        raise InputError(f"{path}: no 'controller' string")
-    try:
-        check_controller(controller)
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
+    check_controller(controller, f"{path}: ")
     recorded = _recorded_preset(doc) or "thesis"
     if not _same_preset(recorded, preset):
         raise InputError(f"{path}: made on preset '{recorded}', not on '{preset.source}'; "

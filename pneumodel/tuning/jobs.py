@@ -53,7 +53,6 @@ from ..parameters import (
     InputError,
     _check,
     check_controller,
-    controller_names,
     gain_specs,
     load_preset,
 )
@@ -335,12 +334,7 @@ def job_from_mapping(
     if not isinstance(name, str) or not name.strip():
         raise InputError(f"job.name: expected a non-empty string (got {name!r})")
     controller = doc["controller"]
-    if not isinstance(controller, str):
-        raise InputError(f"job.controller: expected one of {', '.join(controller_names())}")
-    try:
-        check_controller(controller)
-    except InputError as exc:
-        raise InputError(f"job.{exc}") from None
+    check_controller(controller, "job.")
     seed = _integer("job.seed", doc["seed"], Bound(0, None))
 
     preset_name = doc.get("preset", "thesis")
