@@ -119,7 +119,7 @@ def _gain_help() -> str:
     for d in drivers().values():
         names = ", ".join(f"{p.name} [{p.unit}]" for p in d.parameters)
         lines.append(f"driver {d.name} (every controller): {names}")
-    return "; ".join(lines)
+    return "\n  ".join(lines)
 
 
 def _param_help() -> str:
@@ -127,7 +127,10 @@ def _param_help() -> str:
 
     from .parameters import Parameters
 
-    return ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(Parameters))
+    import textwrap
+
+    text = ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(Parameters))
+    return "\n  ".join(textwrap.wrap(text, 76))
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -151,7 +154,9 @@ def _build_parser() -> argparse.ArgumentParser:
 
     scen_help = f"a built-in scenario ({', '.join(SCENARIOS)}) or a scenario .toml file"
     s = sub.add_parser("simulate", help="simulate one controller in one scenario",
-                       epilog=f"gains: {_gain_help()}.  parameters: {_param_help()}.")
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=f"gains (--gain NAME=VALUE):\n  {_gain_help()}\n"
+                              f"parameters (--param NAME=VALUE, SI):\n  {_param_help()}")
     s.add_argument("--controller", required=True, metavar="NAME",
                    help=f"one of {', '.join(controllers())} or a plugin's")
     s.add_argument("--scenario", required=True, metavar="NAME_OR_FILE", help=scen_help)

@@ -184,3 +184,16 @@ def test_eso_input_and_impedance_form_options(tmp_path):
     assert docs["delivered"]["valve_excitations"] != docs["base"]["valve_excitations"]
     assert docs["passive"]["max_wall_force_n"] == pytest.approx(docs["base"]["max_wall_force_n"],
                                                                 rel=0.05)
+
+
+def test_simulate_help_lists_every_controllers_gains_and_the_parameters(capsys):
+    from pneumodel.components import controllers
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    for name, c in controllers().items():
+        assert f"  {name}: " + ", ".join(f"{p.name} [{p.unit}]" for p in c.parameters) in out
+    assert "valve_threshold [kg/s]" in out and "a_valve [m^2]" in out
+    assert "``" not in out  # no raw reStructuredText markup
