@@ -42,7 +42,7 @@ class SampleProgram:
                 self.mode1, self.mode2]
 
 
-def _next_states(comp, returned, expected, where: str) -> list:
+def _next_states(comp, returned, where: str) -> list:
     """The law's next-state dict in declaration order; a missing or extra name is an error."""
     returned = dict(returned or {})
     names = [st.name for st in comp.states]
@@ -94,7 +94,7 @@ def controller_sample(
         u, nxt = ctrl.law(view, layout.parameter_namespace("controller", i),
                           layout.state_namespace(i), ops)
         us.append(prog.let(f"u{i}", u))
-        ctrl_next.append(_next_states(ctrl, nxt, ctrl.states, f"for chamber {i}"))
+        ctrl_next.append(_next_states(ctrl, nxt, f"for chamber {i}"))
 
     drv = layout.driver
     dview = DriverView(u=(us[0], us[1]), p=(p1, p2), p_supply=S.P["p_supply"],
@@ -103,7 +103,7 @@ def controller_sample(
     modes, drv_nxt = drv.law(dview, layout.parameter_namespace("driver", 1),
                              layout.state_namespace(None), ops)
     m1, m2 = prog.let("mode1_k", modes[0]), prog.let("mode2_k", modes[1])
-    drv_next = _next_states(drv, drv_nxt, drv.states, "")
+    drv_next = _next_states(drv, drv_nxt, "")
 
     if eso_input == "commanded":
         delivered = us
