@@ -20,7 +20,13 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 from .io import check_output_dir
-from .parameters import ESO_INPUTS, IMPEDANCE_FORMS, InputError, parse_assignment
+from .parameters import (
+    ESO_INPUTS,
+    IMPEDANCE_FORMS,
+    PRESSURE_SPLITS,
+    InputError,
+    parse_assignment,
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -123,11 +129,10 @@ def _gain_help() -> str:
 
 
 def _param_help() -> str:
+    import textwrap
     from dataclasses import fields
 
     from .parameters import Parameters
-
-    import textwrap
 
     text = ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(Parameters))
     return "\n  ".join(textwrap.wrap(text, 76))
@@ -174,6 +179,9 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="what the ESO is fed: commanded u (thesis) or delivered valve flow")
     s.add_argument("--impedance-form", choices=IMPEDANCE_FORMS, default=None,
                    help="sign of F_L in the impedance target (27): printed (+F_L) or passive")
+    s.add_argument("--pressure-split", choices=PRESSURE_SPLITS, default=None,
+                   help="saturated desired pressures: clamp each (independent, thesis preset) "
+                        "or keep P1D + P2D = P_sum (sum)")
     s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain of the chosen controller or driver (repeatable)")
     s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -272,6 +280,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise InputError(f"--param {name}: '{value}' is not a number")
     settings = {k: v for k, v in (("sample_time", args.sample_time), ("substeps", args.substeps),
                                   ("eso_input", args.eso_input), ("driver", args.driver),
+                                  ("pressure_split", args.pressure_split),
                                   ("impedance_form", args.impedance_form)) if v is not None}
     preset = load_preset(args.preset)
     # Validate everything (and report choices) before any compilation or simulation.

@@ -24,10 +24,12 @@ from .validation import NONNEGATIVE, POSITIVE, Bound, InputError, as_number, che
 __all__ = [
     "InputError", "Bound", "Parameters", "Gains", "SimulationSettings", "Preset",
     "load_preset", "build_preset", "parse_assignment", "check_controller", "gain_specs",
-    "controller_names", "ESO_INPUTS", "IMPEDANCE_FORMS", "MAX_SUBSTEPS",
+    "controller_names", "ESO_INPUTS", "IMPEDANCE_FORMS", "PRESSURE_SPLITS", "MAX_SUBSTEPS",
 ]
 
 ESO_INPUTS: tuple[str, ...] = ("commanded", "delivered")
+#: How saturated desired pressures are kept in range (pneumodel.symbolic.impedance).
+PRESSURE_SPLITS: tuple[str, ...] = ("independent", "sum")
 IMPEDANCE_FORMS: tuple[str, ...] = ("printed", "passive")
 #: Largest number of RK4 plant steps per controller sample (a loop in the generated code).
 MAX_SUBSTEPS = 1_000_000
@@ -113,6 +115,7 @@ class SimulationSettings:
                               "stability bound)", Bound(1, MAX_SUBSTEPS))
     eso_input: str = field(default="commanded", metadata={"choices": ESO_INPUTS})
     impedance_form: str = field(default="printed", metadata={"choices": IMPEDANCE_FORMS})
+    pressure_split: str = field(default="independent", metadata={"choices": PRESSURE_SPLITS})
     driver: str = field(default="relay", metadata={"doc": "valve driver (a component)"})
 
 
@@ -295,7 +298,7 @@ def _validate_simulation(raw: Mapping[str, Any]) -> SimulationSettings:
         _check("substeps", value, known["substeps"].metadata["bound"], "-")
         sub = int(value)
     settings: dict[str, Any] = {"sample_time": ts, "substeps": sub}
-    for name in ("eso_input", "impedance_form"):
+    for name in ("eso_input", "impedance_form", "pressure_split"):
         value = raw.get(name, known[name].default)
         choices = known[name].metadata["choices"]
         if value not in choices:

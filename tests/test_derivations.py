@@ -110,3 +110,27 @@ def test_a_wrong_package_expression_fails_its_derivation(tmp_path, monkeypatch):
     failed = [c.description for c in d.checks if not c.passed]
     assert any(desc.startswith("(21)") for desc in failed)
     assert any("plant_rhs" in desc for desc in failed)
+
+
+def test_pressure_split_sum_keeps_the_sum_and_the_range():
+    """split="sum" keeps (30) P1D + P2D = P_sum under saturation, both in [P_atm, P_s];
+    "independent" (the thesis preset) drops (30) when a pressure saturates."""
+    import sympy as sp
+
+    from pneumodel.parameters import load_preset
+    from pneumodel.simulation.inputs import derived_constants
+    from pneumodel.symbolic.impedance import desired_pressures
+
+    par = load_preset().parameters
+    subs = {S.PRIMITIVE[k]: v for k, v in par.as_dict().items()}
+    subs.update({S.DERIVED[k]: v for k, v in derived_constants(par).items() if k in S.DERIVED})
+    f = sp.Symbol("F_D", real=True)
+    for f_d in (-400.0, -173.0, 0.0, 150.0, 206.0, 400.0):  # inside and beyond the force range
+        p1, p2 = (float(e.subs(subs).subs(f, f_d)) for e in desired_pressures(f, "sum"))
+        assert p1 + p2 == pytest.approx(par.p_sum, rel=1e-14)
+        assert par.p_atm - 1e-6 <= min(p1, p2) and max(p1, p2) <= par.p_supply + 1e-6
+        q1, q2 = (float(e.subs(subs).subs(f, f_d)) for e in desired_pressures(f, "independent"))
+        if abs(f_d) < 150:  # no saturation: the two readings agree
+            assert (q1, q2) == pytest.approx((p1, p2), rel=1e-14)
+    q1, q2 = (float(e.subs(subs).subs(f, 400.0)) for e in desired_pressures(f, "independent"))
+    assert q1 + q2 != pytest.approx(par.p_sum, rel=1e-3)  # (30) dropped under saturation

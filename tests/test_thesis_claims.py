@@ -100,3 +100,23 @@ def test_switch_counts_converge_under_plant_refinement(thesis_runs, controller):
         assert abs(b - a) <= 0.05 * a
     assert fine["iae_position_m_s"] == pytest.approx(base["iae_position_m_s"], rel=0.01)
     assert fine["control_effort"] == pytest.approx(base["control_effort"], rel=0.05)
+
+
+@pytest.mark.slow
+def test_pressure_split_sum_keeps_30_and_slows_the_retraction(thesis_runs):
+    """The other reading of the saturated desired pressures: P1D + P2D = P_sum always holds,
+    and the 0.1 -> 0.01 m retraction of free motion (ADRC) is about 12 % slower, the IAE about
+    12 % higher (measured 1.125)."""
+    from pneumodel.simulation.runner import simulate
+
+    base = thesis_runs[("adrc", "free")]
+    kept = simulate("adrc", "free", settings={"pressure_split": "sum"})
+    tr = kept.trajectory
+    assert np.max(np.abs(tr["p1_d"] + tr["p2_d"] - kept.preset.parameters.p_sum)) < 1e-6
+    b = base.trajectory
+    assert np.max(np.abs(b["p1_d"] + b["p2_d"] - base.preset.parameters.p_sum)) > 9e4  # dropped
+    ratio = kept.metrics["iae_position_m_s"] / base.metrics["iae_position_m_s"]
+    assert 1.08 < ratio < 1.18
+    slower = kept.metrics["settling_time_s"][1] / base.metrics["settling_time_s"][1]
+    assert 1.08 < slower < 1.16  # measured 0.03219 / 0.02876 = 1.119
+    assert kept.model_hash != base.model_hash

@@ -56,10 +56,13 @@ class ModelOptions:
     impedance_form: str = "printed"
     substeps: int = 4
     driver: str = "relay"
+    pressure_split: str = "independent"
 
     def tag(self) -> str:
+        # Non-default choices only: the thesis loops keep their tags (and model hashes).
         drv = "" if self.driver == "relay" else f"-{self.driver}"
-        return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}"
+        split = "" if self.pressure_split == "independent" else f"-split_{self.pressure_split}"
+        return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}{split}"
                 f"-n{self.substeps}")
 
     @property
@@ -71,7 +74,8 @@ class ModelOptions:
         """Options of ``controller`` under simulation ``settings`` (a SimulationSettings);
         ``substeps`` overrides theirs."""
         n = settings.substeps if substeps is None else substeps
-        return cls(controller, settings.eso_input, settings.impedance_form, n, settings.driver)
+        return cls(controller, settings.eso_input, settings.impedance_form, n, settings.driver,
+                   settings.pressure_split)
 
 
 class CasadiSymbols:
@@ -122,7 +126,8 @@ def controller_function(options: ModelOptions) -> ca.Function:
     """One controller sample: next component state and the recorded quantities."""
     layout = options.layout
     z = CasadiSymbols(layout)
-    e = controller_sample(layout, options.eso_input, options.impedance_form)
+    e = controller_sample(layout, options.eso_input, options.impedance_form,
+                          pressure_split=options.pressure_split)
     out = program_to_casadi(e.program, e.outputs(), z.mapping)
     nc = len(layout.component_state)
     c_next = ca.vertcat(*out[:nc]) if nc else ca.SX(0, 1)
@@ -224,7 +229,8 @@ def model_fingerprint(options: ModelOptions) -> str:
     :data:`SCHEME_VERSION`, so any change to an equation or a declaration changes the hash.
     """
     layout = options.layout
-    e = controller_sample(layout, options.eso_input, options.impedance_form)
+    e = controller_sample(layout, options.eso_input, options.impedance_form,
+                          pressure_split=options.pressure_split)
     plant = Program()
     rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant, S.f_ext)
     parts = [SCHEME_VERSION, options.tag(), f"inlined substeps <= {UNROLL_MAX}",

@@ -48,6 +48,7 @@ def metrics_document(result: SimulationResult) -> dict:
             "eso_input": sim.eso_input,
             "eso_discretization": "exact ZOH current observer, poles at exp(-omega_o T_s)",
             "impedance_form": sim.impedance_form,
+            "pressure_split": sim.pressure_split,
             "duration_s": result.scenario.duration,
             "samples": result.info["samples"],
             "preset": cfg.source,

@@ -56,7 +56,7 @@ def _next_states(comp, returned, where: str) -> list:
 
 def controller_sample(
     layout: Layout, eso_input: str = "commanded", impedance_form: str = "printed",
-    flavour: str = "exact",
+    flavour: str = "exact", pressure_split: str = "independent",
 ) -> SampleProgram:
     """Build the symbolic controller sample of ``layout``'s controller and valve driver.
 
@@ -64,7 +64,8 @@ def controller_sample(
     over the sample): the commanded u (thesis) or the valve flow delivered at the measured
     pressures. ``flavour`` "smooth" builds every law with the smoothed operations (the tuning
     surrogate, widths :data:`~pneumodel.symbolic.symbols.SURROGATE_WIDTHS`); the exact model
-    is "exact".
+    is "exact". ``pressure_split`` chooses how the desired pressures saturate
+    (:func:`~pneumodel.symbolic.impedance.desired_pressures`).
     """
     if eso_input not in ("commanded", "delivered"):
         raise ValueError(f"unknown eso_input {eso_input!r}")
@@ -73,7 +74,7 @@ def controller_sample(
     x, v, p1, p2 = S.PLANT_STATE
     f_load = prog.let("f_load", load_force(x, S.f_ext))
     f_d = prog.let("f_d", desired_force(x, v, f_load, S.x_d, S.v_d, S.a_d, impedance_form))
-    p1_d_expr, p2_d_expr = desired_pressures(f_d)
+    p1_d_expr, p2_d_expr = desired_pressures(f_d, pressure_split)
     p1_d, p2_d = prog.let("p1_d", p1_d_expr), prog.let("p2_d", p2_d_expr)
     volumes = chamber_volumes(x)
     areas = (S.A1, S.A2)

@@ -149,7 +149,7 @@ class SurrogateObjective:
         _, _, options, _ = prepare(job.controller, scenarios[0], exact.preset,
                                    settings=job.simulation_settings())
         spec = SurrogateSpec(job.controller, names, options.eso_input, options.impedance_form,
-                             options.substeps, options.driver)
+                             options.substeps, options.driver, options.pressure_split)
         self.surrogate = Surrogate(spec, scenarios, job.horizon, preset=exact.preset,
                                    fixed=fixed, sample_time=job.sample_time, chunk=chunk)
         effort = [exact.reference_metrics[s]["control_effort"] for s in self.weights]

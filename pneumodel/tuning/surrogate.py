@@ -61,6 +61,7 @@ class SurrogateSpec:
     impedance_form: str = "printed"
     substeps: int = 2
     driver: str = "relay"
+    pressure_split: str = "independent"
 
     def __post_init__(self) -> None:
         allowed = gain_specs(self.controller, self.driver)
@@ -72,7 +73,7 @@ class SurrogateSpec:
     def model_options(self) -> ModelOptions:
         """The exact model's options this surrogate smooths."""
         return ModelOptions(self.controller, self.eso_input, self.impedance_form, self.substeps,
-                            self.driver)
+                            self.driver, self.pressure_split)
 
     @property
     def layout(self):
@@ -113,7 +114,8 @@ def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.
         mapping[sym] = q[k]
     # The controller sample and the costs are written in sympy (the one symbolic source).
     m_prev = sp.symbols("m1_prev m2_prev", real=True)
-    e = controller_sample(layout, spec.eso_input, spec.impedance_form, flavour="smooth")
+    e = controller_sample(layout, spec.eso_input, spec.impedance_form, flavour="smooth",
+                          pressure_split=spec.pressure_split)
     prog = e.program
     tracking = prog.let("cost_tracking", smooth_abs(S.x - S.x_d, S.error_width) * S.T_s)
     variation = prog.let("cost_variation", smooth_abs(e.mode1 - m_prev[0], S.tv_width)
@@ -192,7 +194,8 @@ class Surrogate:
         self.spec = spec
         base = preset or load_preset()
         settings = {"substeps": spec.substeps, "eso_input": spec.eso_input,
-                    "impedance_form": spec.impedance_form, "driver": spec.driver}
+                    "impedance_form": spec.impedance_form, "driver": spec.driver,
+                    "pressure_split": spec.pressure_split}
         if sample_time is not None:
             settings["sample_time"] = sample_time
         self.scenarios: list[Scenario] = []
