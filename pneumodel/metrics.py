@@ -52,6 +52,7 @@ class MetricsAccumulator:
     _last_outside: list = field(default_factory=list)
     _ever_inside: list = field(default_factory=list)
     _max_wall_force: float = 0.0
+    _delivered: float = 0.0
 
     def __post_init__(self) -> None:
         self._idx = {n: i for i, n in enumerate(self.record_names)}
@@ -59,8 +60,10 @@ class MetricsAccumulator:
         self._last_outside = [None] * n
         self._ever_inside = [False] * n
 
-    def update(self, k0: int, records: np.ndarray) -> None:
-        """Add samples k0 .. k0 + records.shape[1] - 1."""
+    def update(self, k0: int, records: np.ndarray,
+               delivered: np.ndarray | None = None) -> None:
+        """Add samples k0 .. k0 + records.shape[1] - 1; ``delivered`` (2 x n, kg/s) is the
+        valve flow into each chamber at the sample's measured pressure."""
         ts = self.sample_time
         n = records.shape[1]
         t = (k0 + np.arange(n)) * ts
@@ -85,6 +88,8 @@ class MetricsAccumulator:
         self._excitations += np.count_nonzero(valves & ~previous, axis=1)
         self._last_valves = valves[:, -1].copy()
 
+        if delivered is not None:
+            self._delivered += float(np.sum(np.abs(delivered))) * ts
         f_l = records[self._idx["f_l"]]
         self._max_wall_force = max(self._max_wall_force, float(np.max(f_l, initial=0.0)))
 
@@ -126,6 +131,7 @@ class MetricsAccumulator:
             "chamber1_excitations": exc[0] + exc[1],
             "switches_per_second": sum(exc) / self.duration,
             "control_effort": self._effort,
+            "delivered_effort_kg": self._delivered,
             "rms_pressure_error_pa": [float(np.sqrt(v / self._n)) for v in self._sq_err],
             "settling_time_s": self.settling_times(),
             "max_wall_force_n": self._max_wall_force,

@@ -31,7 +31,7 @@ import sympy as sp
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
 from ..symbolic.layout import Layout, layout_of
-from ..symbolic.plant import end_stop_projection, plant_rhs
+from ..symbolic.plant import chamber_flow, end_stop_projection, plant_rhs
 from ..symbolic.program import Program
 from .sympy_to_casadi import program_to_casadi, to_casadi
 
@@ -218,6 +218,33 @@ def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     Xs, R = acc(X0, W, ca.repmat(p, 1, n))
     name = f"pneumodel_{options.tag().replace('-', '_')}_{n}"
     return ca.Function(name, [X0, W, p], [Xs[:, -1], R], ["X0", "W", "p"], ["X_end", "R"])
+
+
+@cache
+def delivered_flow_function(n: int) -> ca.Function:
+    """Valve flows into both chambers at the recorded samples: ``(modes[2 x n], p[2 x n],
+    p_plant[N_PLANT]) -> q[2 x n]`` [kg/s], the orifice law (22)-(25) of the plant at each
+    sample's measured pressure with its held valve modes (for the delivered-flow effort)."""
+    mode, p, pp = ca.SX.sym("mode"), ca.SX.sym("p"), ca.SX.sym("p_plant", N_PLANT)
+    mapping = {sym: pp[i] for i, sym in enumerate(S.PLANT_VECTOR)}
+    mapping.update({S.mode1: mode, S.p1: p})
+    prog = Program()
+    q = program_to_casadi(prog, [chamber_flow(S.mode1, S.p1, prog, "1")], mapping)[0]
+    one = ca.Function("valve_flow", [mode, p, pp], [q])
+    many = one.map(2 * n)
+    M, Pm, Pp = ca.MX.sym("modes", 2, n), ca.MX.sym("p", 2, n), ca.MX.sym("p_plant", N_PLANT)
+    flows = many(ca.reshape(M, 1, 2 * n), ca.reshape(Pm, 1, 2 * n), ca.repmat(Pp, 1, 2 * n))
+    return ca.Function(f"pneumodel_valve_flow_{n}", [M, Pm, Pp], [ca.reshape(flows, 2, n)],
+                       ["modes", "p", "p_plant"], ["q"])
+
+
+def delivered_flow_fingerprint() -> str:
+    """Hash of the valve-flow expression and the scheme (cache key of the flow function)."""
+    prog = Program()
+    q = chamber_flow(S.mode1, S.p1, prog, "1")
+    parts = [SCHEME_VERSION, sp.srepr(q), *prog.to_strings(),
+             *(f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items())]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 @cache

@@ -175,15 +175,18 @@ def evaluate_claims(runs: list[RunSummary]) -> list[Claim]:
         )
 
     eff = {c: m[(c, "free")]["control_effort"] for c in C}
+    delivered = {c: m[(c, "free")]["delivered_effort_kg"] for c in C}
     out.append(
         Claim(
             "IV-B.5, Fig. 27",
             "ADRC uses the least control effort, ESO-SMC slightly more, SMC most.",
             HOLDS if eff["adrc"] < eff["eso-smc"] < eff["smc"] else FAILS,
-            "integral of |u1| + |u2|: "
+            "judged on the thesis's effort, the commanded integral of |u1| + |u2|: "
             + ", ".join(f"{c} {v:.3g} kg" for c, v in eff.items())
             + ". ADRC's u follows its fast ESO's disturbance estimate, which swings with every "
-            "valve switch.",
+            "valve switch; u reaches 15 kg/s where a valve delivers at most 2.2 kg/s. The flow "
+            "the valves delivered is nearly the same for all three: "
+            + ", ".join(f"{c} {v:.3g} kg" for c, v in delivered.items()) + ".",
         )
     )
 

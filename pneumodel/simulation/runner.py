@@ -11,7 +11,14 @@ import numpy as np
 
 from .. import __version__
 from ..codegen.compile import BuildResult, NativeCaller, build
-from ..codegen.functions import ModelOptions, chunk_function, model_fingerprint
+from ..codegen.functions import (
+    N_PLANT,
+    ModelOptions,
+    chunk_function,
+    delivered_flow_fingerprint,
+    delivered_flow_function,
+    model_fingerprint,
+)
 from ..components.registry import plugin_paths
 from ..metrics import MetricsAccumulator, valve_states
 from ..parameters import InputError, Preset, load_preset
@@ -91,6 +98,19 @@ def build_loop(options: ModelOptions, compiled: bool = True,
                  announce=announce)
 
 
+def _caller(built: BuildResult):
+    """A call of a built function that returns numpy arrays (compiled or VM)."""
+    if built.path is not None:
+        return NativeCaller(built.function, built.path)
+    vm = built.function
+
+    def call(*args):
+        out = vm(*args)  # casadi returns a bare matrix for a single output
+        return [np.asarray(o) for o in (out if isinstance(out, tuple | list) else (out,))]
+
+    return call
+
+
 def prepare(controller: str, scenario: str | Scenario, preset: Preset | None = None,
             params: Mapping[str, float] | None = None,
             gains: Mapping[str, float | str] | None = None,
@@ -157,13 +177,10 @@ def simulate(
     layout = options.layout
     fingerprint = model_fingerprint(options)
     built = build_loop(options, compiled, announce)
-    if built.path is not None:
-        fn = NativeCaller(built.function, built.path)
-    else:
-        vm = built.function
-
-        def fn(*args):
-            return [np.asarray(o) for o in vm(*args)]
+    fn = _caller(built)
+    flow_built = build(delivered_flow_function(CHUNK), delivered_flow_fingerprint(),
+                       compiled=compiled, announce=announce)
+    flows = _caller(flow_built)
 
     ts = sim.sample_time
     n_samples = int(round(sc.duration / ts))
@@ -189,7 +206,13 @@ def simulate(
         # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
         R = np.ascontiguousarray(R[:, :n_valid])
         _check_chunk(R, k0, ts, stroke, p_max)
-        acc.update(k0, R)
+        # The flow the valves deliver at each sample's measured pressure (the same law as the
+        # plant): the effort a valve can actually spend, beside the commanded u.
+        pad = CHUNK - n_valid  # the flow function takes whole chunks
+        modes = np.pad(R[[idx["mode1"], idx["mode2"]]], ((0, 0), (0, pad)))
+        pressures = np.pad(R[[idx["p1"], idx["p2"]]], ((0, 0), (0, pad)), constant_values=1e5)
+        (delivered,) = flows(modes, pressures, p[:N_PLANT])
+        acc.update(k0, R, np.asarray(delivered)[:, :n_valid])
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
         if window is not None:
