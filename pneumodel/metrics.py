@@ -53,6 +53,7 @@ class MetricsAccumulator:
     _ever_inside: list = field(default_factory=list)
     _max_wall_force: float = 0.0
     _delivered: float = 0.0
+    _max_p_err: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def __post_init__(self) -> None:
         self._idx = {n: i for i, n in enumerate(self.record_names)}
@@ -72,10 +73,11 @@ class MetricsAccumulator:
         self._iae += float(np.sum(np.abs(err))) * ts
         u_abs = np.abs(records[self._idx["u1"]]) + np.abs(records[self._idx["u2"]])
         self._effort += float(np.sum(u_abs)) * ts
-        self._sq_err += [
-            float(np.sum((records[self._idx["p1"]] - records[self._idx["p1_d"]]) ** 2)),
-            float(np.sum((records[self._idx["p2"]] - records[self._idx["p2_d"]]) ** 2)),
-        ]
+        e1 = records[self._idx["p1"]] - records[self._idx["p1_d"]]
+        e2 = records[self._idx["p2"]] - records[self._idx["p2_d"]]
+        self._sq_err += [float(np.sum(e1**2)), float(np.sum(e2**2))]
+        self._max_p_err = np.maximum(self._max_p_err, [np.max(np.abs(e1), initial=0.0),
+                                                       np.max(np.abs(e2), initial=0.0)])
         self._n += n
         # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
         half = ts / 2
@@ -133,6 +135,7 @@ class MetricsAccumulator:
             "control_effort": self._effort,
             "delivered_effort_kg": self._delivered,
             "rms_pressure_error_pa": [float(np.sqrt(v / self._n)) for v in self._sq_err],
+            "max_pressure_error_pa": [float(v) for v in self._max_p_err],
             "settling_time_s": self.settling_times(),
             "max_wall_force_n": self._max_wall_force,
         }

@@ -120,3 +120,27 @@ def test_pressure_split_sum_keeps_30_and_slows_the_retraction(thesis_runs):
     slower = kept.metrics["settling_time_s"][1] / base.metrics["settling_time_s"][1]
     assert 1.08 < slower < 1.16  # measured 0.03219 / 0.02876 = 1.119
     assert kept.model_hash != base.model_hash
+
+
+@pytest.mark.slow
+def test_eso_smc_at_table_ii_is_adrc_bit_for_bit(thesis_runs):
+    """eta_ESMC / b_hat = 4e-15 kg/s: ESO-SMC at Table II is ADRC with omega_c = P_ESMC,
+    the same omega_o and b_hat; the report states it, this checks it."""
+    from pneumodel.simulation.runner import simulate
+
+    eso = thesis_runs[("eso-smc", "free")]
+    g = eso.preset.gains["eso-smc"]
+    adrc = simulate("adrc", "free", gains={"omega_c": g["p_esmc"], "omega_o": g["omega_o"],
+                                           "b_hat": g["b_hat"]})
+    for key in ("valve_excitations", "iae_position_m_s", "sse_position_m"):
+        assert adrc.metrics[key] == eso.metrics[key], key
+    assert np.array_equal(adrc.trajectory["p1"], eso.trajectory["p1"])
+    # u itself differs by the switching term, 4e-15 kg/s: the effort only in the 13th digit
+    assert adrc.metrics["control_effort"] == pytest.approx(eso.metrics["control_effort"],
+                                                           rel=1e-12)
+
+
+def test_smc_stays_in_its_boundary_layer(thesis_runs):
+    phi = thesis_runs[("smc", "free")].preset.gains["smc"]["phi"]
+    for s in ("free", "contact", "impedance-variation", "leak"):
+        assert max(thesis_runs[("smc", s)].metrics["max_pressure_error_pa"]) < 0.2 * phi
