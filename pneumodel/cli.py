@@ -213,7 +213,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help=f"{scen_help} (repeatable; default: the four built-ins)")
     c.add_argument("--sweep-times", default=None, metavar="S,S,...",
                    help="controller periods of the T_s sweep [s], comma separated "
-                        "(default 0.5e-6,1e-6,2e-6,5e-6,1e-5,2e-5; 'none' to skip)")
+                        "(default 0.5e-6,...,1e-3: 11 periods; 'none' to skip)")
     _add_common(c)
     return parser
 

@@ -50,8 +50,8 @@ def test_thesis_figures_writes_every_png(tmp_path):
             for s in ("free", "contact", "impedance-variation", "leak")]
     runs.append(_run("adrc", "free", rng))  # another gain set: ignored
     runs[-1].gain_set = "other"
-    sweep = [SweepPoint(c, ts, 1, 1e5 / (ts * 1e6), 0.003) for c in ("adrc", "eso-smc", "smc")
-             for ts in (1e-6, 5e-6)]
+    sweep = [SweepPoint(c, ts, 1, 1e5 / (ts * 1e6), 0.003, chamber1_per_second=5e4 / (ts * 1e6))
+             for c in ("adrc", "eso-smc", "smc") for ts in (1e-6, 5e-6)]
     sweep.append(SweepPoint("smc", 2e-5, 40, None, None, "unstable"))
 
     paths = thesis_figures(runs, sweep, tmp_path / "figs")

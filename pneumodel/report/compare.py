@@ -30,7 +30,9 @@ VALVE_WINDOWS: dict[str, tuple[float, float]] = {
     "leak": (0.4998, 0.5003),
 }
 #: Controller periods of the T_s sweep [s]; the plant step stays <= SWEEP_MAX_STEP.
-SWEEP_SAMPLE_TIMES: tuple[float, ...] = (0.5e-6, 1e-6, 2e-6, 5e-6, 10e-6, 20e-6)
+#: It reaches 1 ms, where the thesis's counts belong (the plant steps are a loop in the code).
+SWEEP_SAMPLE_TIMES: tuple[float, ...] = (0.5e-6, 1e-6, 2e-6, 5e-6, 10e-6, 20e-6, 50e-6, 100e-6,
+                                         200e-6, 500e-6, 1e-3)
 SWEEP_MAX_STEP = 0.5e-6
 
 
@@ -72,6 +74,7 @@ class SweepPoint:
     switches_per_second: float | None  # None: the run failed (unstable at this T_s)
     iae_position_m_s: float | None
     failure: str | None = None
+    chamber1_per_second: float | None = None  # V1 + V2 on-switches per second (the thesis's)
 
 
 def preset_gain_set(preset: Preset | None = None,
@@ -226,7 +229,8 @@ def run_sweep_job(job: Job) -> SweepPoint:
     except SimulationFailure as exc:
         return SweepPoint(job.controller, ts, n, None, None, str(exc))
     return SweepPoint(
-        job.controller, ts, n, r.metrics["switches_per_second"], r.metrics["iae_position_m_s"]
+        job.controller, ts, n, r.metrics["switches_per_second"], r.metrics["iae_position_m_s"],
+        chamber1_per_second=r.metrics["chamber1_excitations"] / job.scenario.duration,
     )
 
 

@@ -339,23 +339,25 @@ def _eso_fig(runs: Runs, zoom: tuple[float, float] = (0.2, 0.25)) -> Figure:
 
 
 def _sweep_fig(sweep: list[SweepPoint]) -> Figure:
-    """Switching rate vs T_s (log-log) per controller, 1/T_s guide, thesis chamber-1 rates."""
+    """Chamber-1 switching rate vs T_s (log-log) per controller beside the thesis's chamber-1
+    rates (like with like: V1 + V2 on-switches per second), with a 1/T_s guide."""
     fig, ax = plt.subplots(figsize=(9.0, 6.8), layout="constrained")
-    ax.set_title("Valve switching rate vs controller period $T_s$ — free motion, thesis gains")
+    ax.set_title("Chamber-1 valve switching rate vs controller period $T_s$ — free motion, "
+                 "thesis gains")
     unstable_label = "unstable at this $T_s$ (run failed)"
     for c in thesis_controllers():
         pts = sorted((p for p in sweep if p.controller == c), key=lambda p: p.sample_time)
-        ok = [p for p in pts if p.switches_per_second is not None]
+        ok = [p for p in pts if p.chamber1_per_second is not None]
         bad = [p.sample_time * 1e6 for p in pts if p.switches_per_second is None]
-        ax.plot([p.sample_time * 1e6 for p in ok], [p.switches_per_second for p in ok], "o-",
+        ax.plot([p.sample_time * 1e6 for p in ok], [p.chamber1_per_second for p in ok], "o-",
                 color=color(c), lw=1.2, ms=5,
-                label=f"{label(c)}, this model (all 4 valves)")
+                label=f"{label(c)}, this model (V1 + V2)")
         if bad:  # drawn at the top edge: x in data, y in axes coordinates
             ax.plot(bad, [0.97] * len(bad), "x", color=color(c), ms=9, mew=2,
                     transform=ax.get_xaxis_transform(), clip_on=False, label=unstable_label)
             unstable_label = None
     ts = np.array(sorted({p.sample_time for p in sweep})) * 1e6
-    rates = [p.switches_per_second for p in sweep if p.switches_per_second]
+    rates = [p.chamber1_per_second for p in sweep if p.chamber1_per_second]
     if len(ts) and rates:  # through the geometric means of the data
         anchor = float(np.exp(np.mean(np.log(rates)))) * np.sqrt(ts[0] * ts[-1])
         ax.plot(ts, anchor / ts, color="0.4", lw=1.0, ls=":", label="∝ $1/T_s$ (guide)")
@@ -367,7 +369,7 @@ def _sweep_fig(sweep: list[SweepPoint]) -> Figure:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("controller period $T_s$ [µs]")
-    ax.set_ylabel("valve on-switches per second [1/s]")
+    ax.set_ylabel("chamber-1 valve on-switches (V1 + V2) per second [1/s]")
     if len(ts):
         ax.set_xticks(ts, [f"{v:g}" for v in ts])
         ax.xaxis.set_minor_locator(NullLocator())
