@@ -398,7 +398,9 @@ def _print_summary(result, paths) -> None:
     table = Table(title=f"{result.controller} / {result.scenario.name}", show_header=True)
     table.add_column("metric")
     table.add_column("value", justify="right")
-    settle = ", ".join("—" if s is None else f"{s:.4f}" for s in m["settling_time_s"]) or "—"
+    from .metrics import format_settling
+
+    settle = ", ".join(format_settling(s) for s in m["settling_time_s"]) or "—"
     w0, w1 = result.scenario.mean_error_window
     rows = [
         (f"mean position error {w0:g}–{w1:g} s [m]", f"{m['sse_position_m']:.3e}"),

@@ -17,6 +17,14 @@ SSE_WINDOW: tuple[float, float] = (0.45, 0.6)
 SETTLING_BAND = 0.10
 
 
+def format_settling(value: float | None) -> str:
+    """A settling time for tables: seconds, "never" (None) or "already there" (0: the piston
+    was inside the band when the step began)."""
+    if value is None:
+        return "never"
+    return "already there" if value == 0.0 else f"{value:.4f}"
+
+
 def valve_states(mode1: np.ndarray, mode2: np.ndarray) -> np.ndarray:
     """On/off states of V1 (supply->1), V2 (1->atm), V3 (supply->2), V4 (2->atm): 4 x n bool."""
     return np.vstack([mode1 > 0.5, mode1 < -0.5, mode2 > 0.5, mode2 < -0.5])
@@ -100,6 +108,8 @@ class MetricsAccumulator:
         for j, (start, target) in enumerate(self.reference_steps):
             band = SETTLING_BAND * abs(target - previous_target)
             previous_target = target
+            if band == 0.0:  # no step: the piston is where it is asked to be from the start
+                continue
             sel = (t >= start - half) & (t < starts[j + 1] - half)
             if not np.any(sel):
                 continue

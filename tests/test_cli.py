@@ -197,3 +197,15 @@ def test_simulate_help_lists_every_controllers_gains_and_the_parameters(capsys):
         assert f"  {name}: " + ", ".join(f"{p.name} [{p.unit}]" for p in c.parameters) in out
     assert "valve_threshold [kg/s]" in out and "a_valve [m^2]" in out
     assert "``" not in out  # no raw reStructuredText markup
+
+
+def test_a_step_the_piston_already_sits_at_is_reported_as_such(tmp_path, capsys):
+    scenario = tmp_path / "hold.toml"
+    scenario.write_text('duration = 0.004\nx0 = 0.03\n[reference]\nkind = "steps"\n'
+                        'times = [0.0, 0.002]\npositions = [0.03, 0.05]\n')
+    assert main(["simulate", "--controller", "adrc", "--scenario", str(scenario), "--out",
+                 str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert doc["settling_time_s"][0] == 0.0  # x0 = x_d: inside the band from the start
+    assert "already there" in out

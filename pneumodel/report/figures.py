@@ -55,17 +55,24 @@ def run_figure(result: SimulationResult, path: Path) -> None:
             ax[2].plot(t, tr[des] / 1e3, color=color, lw=1.2, ls="--", label=f"$P_{{{lab}D}}$")
         ax[2].axhline(params.p_supply / 1e3, color="0.5", lw=0.6, ls=":")
         ax[2].axhline(params.p_atm / 1e3, color="0.5", lw=0.6, ls=":")
-        ax[2].set_ylabel("pressure [kPa]")
+        ax[2].set_ylabel("pressure, absolute [kPa]")
         ax[2].legend(**_OUTSIDE)
 
         duty = result.valve_duty
         exc = m["valve_excitations"]
+        # Supply valves up, exhaust valves down: a valve never hides another at 100 %, and
+        # the two chambers differ in colour and line style.
         names = ("V1 supply→1", "V2 1→atm", "V3 supply→2", "V4 2→atm")
+        styles = ({"color": "C0", "lw": 1.6}, {"color": "C0", "lw": 1.6},
+                  {"color": "C1", "lw": 1.0, "ls": "--"}, {"color": "C1", "lw": 1.0, "ls": "--"})
         for j in range(4):
-            ax[3].step(duty["t"], duty[f"v{j + 1}"] * 100, where="mid", lw=0.9,
+            sign = 1 if j in (0, 2) else -1
+            ax[3].step(duty["t"], sign * duty[f"v{j + 1}"] * 100, where="mid", **styles[j],
                        label=f"{names[j]}\n({exc[j]} on-switches)")
-        ax[3].set_ylabel(f"open time per\n{DUTY_BIN * 1e3:g} ms [%]")
-        ax[3].set_ylim(-3, 103)
+        ax[3].axhline(0, color="0.5", lw=0.5)
+        bin_ms = duty.get("bin", DUTY_BIN) * 1e3
+        ax[3].set_ylabel(f"open per {bin_ms:g} ms [%]\nsupply + / exhaust −")
+        ax[3].set_ylim(-103, 103)
         ax[3].legend(**_OUTSIDE)
 
         ax[4].plot(t, tr["u1"], color="C0", lw=0.6, label="$u_1$ (chamber 1)")
@@ -78,7 +85,8 @@ def run_figure(result: SimulationResult, path: Path) -> None:
             ax[4].set_ylim(-1.2 * lim, 1.2 * lim)
         ax[4].set_xlim(t[0], result.scenario.duration)
 
-        text = (f"IAE {m['iae_position_m_s']:.3e} m·s   SSE(0.45–0.6 s) "
+        w0, w1 = result.scenario.mean_error_window
+        text = (f"IAE {m['iae_position_m_s']:.3e} m·s   mean error ({w0:g}–{w1:g} s) "
                 f"{m['sse_position_m']:.2e} m   {m['switches_per_second']:.3g} switches/s")
         ax[4].set_title(text, fontsize=8, loc="left", y=-0.45)
         fig.savefig(path)

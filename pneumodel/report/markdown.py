@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..components.registry import controllers as _registered
 from ..io import atomic_write_text
+from ..metrics import format_settling
 from .compare import RunSummary, SweepPoint
 from .labels import label
 from .outputs import versions
@@ -62,7 +63,7 @@ def _metrics_table(runs: list[RunSummary]) -> list[str]:
             continue
         th_sse = THESIS_SSE_M.get(r.controller) if r.scenario == "free" else None
         th_exc = THESIS_CHAMBER1_EXCITATIONS.get(r.scenario, {}).get(r.controller)
-        settle = " / ".join(_fmt(s, ".4f") for s in m["settling_time_s"])
+        settle = " / ".join(format_settling(s) for s in m["settling_time_s"])
         lines.append(
             f"| {r.gain_set} | {r.scenario} | {label(r.controller)} | {m['sse_position_m']:.2e} | "
             f"{_fmt(th_sse, '.1e')} | {m['iae_position_m_s']:.4e} | {m['chamber1_excitations']} | "
@@ -122,8 +123,8 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         "## Metrics, ours beside the thesis's",
         "",
         "SSE: mean of x − x_d on [0.45, 0.6) s. Excitations: off→on transitions of V1 + V2. "
-        "Settling: time to enter the ±10 % band of each step for good (— : never, e.g. at the "
-        "wall). All values are from the same code as `pneumodel simulate` (see table.csv).",
+        "Settling: time to enter the ±10 % band of each step for good (never: e.g. held at the "
+        "wall; already there: inside the band when the step began). All values are from the same code as `pneumodel simulate` (see table.csv).",
         "",
         *_metrics_table(runs),
         "",
@@ -226,7 +227,7 @@ def render_comparison(runs: list[RunSummary], sweep: list[SweepPoint],
                          f"failed: {_cell(r.failure)} |" + " |" * 5)
             continue
         m = r.metrics
-        settle = " / ".join(_fmt(s, ".4f") for s in m["settling_time_s"]) or "—"
+        settle = " / ".join(format_settling(s) for s in m["settling_time_s"]) or "—"
         lines.append(
             f"| {r.gain_set} | {r.scenario} | {label(r.controller)} | {m['sse_position_m']:.2e} "
             f"| {m['iae_position_m_s']:.4e} | {m['switches_per_second']:.4g} | "

@@ -33,6 +33,9 @@ CHUNK = 10_000
 MAX_TRAJECTORY_ROWS = 20_000
 #: Width of the bins over which the fraction of time each valve is open is reported [s].
 DUTY_BIN = 1e-3
+#: ... and at least this many controller samples per bin (at T_s = 1 ms a 1 ms bin would hold
+#: one sample: the fraction would only say open or shut).
+DUTY_MIN_SAMPLES = 20
 
 
 class SimulationFailure(RuntimeError):
@@ -193,7 +196,8 @@ def simulate(
     stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
     kept: list[np.ndarray] = []
     in_window: list[np.ndarray] = []
-    n_bins = int(math.ceil(n_samples * ts / DUTY_BIN - 1e-9))
+    duty_bin = max(DUTY_BIN, DUTY_MIN_SAMPLES * ts)
+    n_bins = int(math.ceil(n_samples * ts / duty_bin - 1e-9))
     duty = np.zeros((4, n_bins))
     bin_count = np.zeros(n_bins)
     stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
@@ -220,7 +224,8 @@ def simulate(
             sel = (t[:n_valid] >= window[0] - ts / 2) & (t[:n_valid] < window[1] - ts / 2)
             if np.any(sel):
                 in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
-        bins = np.minimum(((k0 + np.arange(n_valid)) * ts / DUTY_BIN).astype(np.int64), n_bins - 1)
+        bins = np.minimum(((k0 + np.arange(n_valid)) * ts / duty_bin).astype(np.int64),
+                          n_bins - 1)
         states = valve_states(R[idx["mode1"]], R[idx["mode2"]])
         for j in range(4):
             duty[j] += np.bincount(bins, weights=states[j], minlength=n_bins)
@@ -246,7 +251,7 @@ def simulate(
     return SimulationResult(
         controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
         trajectory=trajectory, window=window_data,
-        valve_duty={"t": (np.arange(n_bins) + 0.5) * DUTY_BIN,
+        valve_duty={"t": (np.arange(n_bins) + 0.5) * duty_bin, "bin": duty_bin,
                     **{f"v{j + 1}": duty[j] for j in range(4)}},
         backend=built.origin if built.origin == "vm" else "compiled",
         model_hash=fingerprint, wall_time_s=wall,
