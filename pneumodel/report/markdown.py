@@ -124,7 +124,8 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         "",
         "SSE: mean of x − x_d on [0.45, 0.6) s. Excitations: off→on transitions of V1 + V2. "
         "Settling: time to enter the ±10 % band of each step for good (never: e.g. held at the "
-        "wall; already there: inside the band when the step began). All values are from the same code as `pneumodel simulate` (see table.csv).",
+        "wall; already there: inside the band when the step began). All values are from the "
+        "same code as `pneumodel simulate` (see table.csv).",
         "",
         *_metrics_table(runs),
         "",

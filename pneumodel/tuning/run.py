@@ -182,24 +182,33 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     return path
 
 
-def _recommended(doc: dict, exact: ExactObjective, log: Callable[[str], None]) -> dict:
-    """The job's best gain set (gradient stage or baseline, lowest exact J), its source, and
-    the decision variables that sit on a bound of the job's box (flagged: the optimum may lie
-    outside)."""
-    candidates = [("gradient", doc["tuned"]), ("baseline", doc["baseline"])]
-    source, best = min(candidates, key=lambda c: (c[1]["exact_cost"], c[0] != "gradient"))
-    at_bounds = []
+def _at_bounds(gains: dict, exact: ExactObjective) -> list[dict]:
+    """Decision variables of ``gains`` that sit on a bound of the job's box (in log space,
+    within 1e-6): the optimum may lie outside the box."""
+    out = []
     for v in exact.job.variables:
-        value = float(best["gains"][v.name])
+        value = float(gains[v.name])
         for side, bound in (("lower", v.lo), ("upper", v.hi)):
             if abs(np.log(value) - np.log(bound)) < 1e-6:
-                at_bounds.append({"variable": v.name, "bound": side, "value": bound})
-    for b in at_bounds:
-        log(f"warning: recommended {b['variable']} = {b['value']:g} is on the {b['bound']} "
-            f"bound of the job's box; the optimum may lie outside it")
+                out.append({"variable": v.name, "bound": side, "value": bound})
+    return out
+
+
+def _recommended(doc: dict, exact: ExactObjective, log: Callable[[str], None]) -> dict:
+    """The job's best gain set (gradient stage or baseline, lowest exact J) and its source.
+
+    Every answer that sits on a bound of the job's box is flagged in its own entry
+    (``at_bounds``) and in the log."""
+    for part, name in (("tuned", "gradient"), ("baseline", "baseline")):
+        doc[part]["at_bounds"] = _at_bounds(doc[part]["gains"], exact)
+        for b in doc[part]["at_bounds"]:
+            log(f"warning: the {name} answer's {b['variable']} = {b['value']:g} is on the "
+                f"{b['bound']} bound of the job's box; the optimum may lie outside it")
+    candidates = [("gradient", doc["tuned"]), ("baseline", doc["baseline"])]
+    source, best = min(candidates, key=lambda c: (c[1]["exact_cost"], c[0] != "gradient"))
     log(f"recommended: the {source} answer, exact J {best['exact_cost']:.4f}")
     return {"source": source, "gains": best["gains"], "exact_cost": best["exact_cost"],
-            "at_bounds": at_bounds}
+            "at_bounds": best["at_bounds"]}
 
 
 def _jsonable(obj):
