@@ -44,7 +44,7 @@ def _ratios(name):
 
 
 #: Summed switches/s tuned / thesis, as measured (the target is 1/10, the aim 1/100).
-MEASURED_SWITCHING = {"adrc-thesis": 0.011, "smc-thesis": 0.011, "eso-smc-thesis": 0.03}
+MEASURED_SWITCHING = {"adrc-thesis": 0.012, "smc-thesis": 0.015, "eso-smc-thesis": 0.025}
 
 
 @pytest.mark.parametrize("name", sorted(MEASURED_SWITCHING))
@@ -74,3 +74,20 @@ def test_recorded_metrics_equal_simulate(path):
     rec = doc["tuned"]["metrics"]["free"]
     for key in ("iae_position_m_s", "switches_per_second", "control_effort", "sse_position_m"):
         assert rec[key] == m[key]
+
+
+#: Answers on a bound of their box that are justified (README, "Committed results"): ESO-SMC's
+#: eta at 1e3 Pa/s, where eta / b_hat = 4e-7 kg/s, i.e. the switching term switched off.
+JUSTIFIED_BOUNDS = {("eso-smc-thesis", "eta", "lower")}
+
+
+@pytest.mark.parametrize("path", RESULTS, ids=lambda p: p.stem)
+def test_answers_on_bounds_are_flagged_and_the_recommended_one_is_justified(path):
+    doc = json.loads(path.read_text())
+    for part in ("tuned", "baseline", "recommended"):
+        assert isinstance(doc[part]["at_bounds"], list)
+    rec = doc["recommended"]
+    assert rec["exact_cost"] == min(doc["tuned"]["exact_cost"], doc["baseline"]["exact_cost"])
+    if path.stem in MEASURED_SWITCHING:  # the thesis jobs: interior, or a stated reason
+        flagged = {(path.stem, b["variable"], b["bound"]) for b in rec["at_bounds"]}
+        assert flagged <= JUSTIFIED_BOUNDS
