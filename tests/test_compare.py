@@ -131,9 +131,10 @@ def test_a_failing_tuned_gain_set_is_a_row_not_an_abort(tmp_path):
     from pneumodel.report.table import write_table
     from pneumodel.simulation.runner import SimulationFailure
 
-    # Tuned on free motion only, this deadband cannot hold chamber 1 against the leak.
-    gains = json.loads((ROOT / "tuning" / "results" / "adrc-pareto-sw10.json").read_text())[
-        "tuned"]["gains"]
+    # Tuned on free motion only (an earlier adrc-pareto-sw10 answer), this deadband cannot
+    # hold chamber 1 against the leak: P1 goes negative at t = 0.500014 s.
+    gains = {"omega_c": 5000.000000000004, "omega_o": 25000.0, "b_hat": "b_min",
+             "valve_threshold": 0.5757886830407936}
     run = run_job(Job("sw10", "adrc", "leak", gains))
     assert run.failure is not None and "non-positive chamber pressure" in run.failure
     write_table([run], tmp_path / "t.csv")
