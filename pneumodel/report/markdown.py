@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -70,6 +71,31 @@ def _metrics_table(runs: list[RunSummary]) -> list[str]:
             f"{_fmt(th_exc, 'd')} | {m['switches_per_second']:.4g} | {m['control_effort']:.3g} | "
             f"{m['rms_pressure_error_pa'][0] / 1e3:.1f} | {settle} |")
     return lines
+
+
+def _crossings(sweep: list[SweepPoint]) -> list[str]:
+    """Where our chamber-1 switching rate meets the thesis's, per thesis controller: the T_s
+    (log-log interpolation between sweep points) at which the counts would match."""
+    from .labels import reference_result, thesis_controllers
+
+    out = []
+    for c in thesis_controllers():
+        pts = sorted((p.sample_time, p.chamber1_per_second) for p in sweep
+                     if p.controller == c and p.chamber1_per_second)
+        target = reference_result(c, "chamber1_excitations")["free"] / 0.6
+        hit = None
+        for (t0, r0), (t1, r1) in zip(pts, pts[1:]):
+            if (r0 - target) * (r1 - target) <= 0 and r0 != r1:
+                w = math.log(target / r0) / math.log(r1 / r0)
+                hit = math.exp(math.log(t0) + w * math.log(t1 / t0))
+                break
+        where = (f"at T_s ≈ {hit * 1e6:.3g} µs" if hit is not None else
+                 "nowhere in the sweep" + (f" (stable up to {pts[-1][0] * 1e6:g} µs)" if pts
+                                           else ""))
+        out.append(f"- {label(c)}: the thesis's {target:,.0f} chamber-1 on-switches/s are "
+                   f"reached {where}.")
+    return (["Like with like (V1 + V2, free motion, thesis gains):", "", *out, ""]
+            if out else [])
 
 
 def _sweep_table(sweep: list[SweepPoint]) -> list[str]:
@@ -153,6 +179,7 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         "effective switching period of about a millisecond. What can be compared is the order "
         "of the controllers, which the claims table checks.",
         "",
+        *_crossings(sweep),
         *_sweep_table(sweep),
         "",
     ]
