@@ -87,19 +87,16 @@ def _check_declaration(component, where: str) -> None:
             if not (0 < lo < hi and p.bound.contains(lo) and p.bound.contains(hi)):
                 raise PluginError(f"{label}: tuning range {p.tuning} must satisfy 0 < lo < hi "
                                   f"inside {p.bound.describe()}")
-    for s in component.states:
-        if not s.name.isidentifier() or s.name in seen:
-            raise PluginError(f"{where}: {name} state {s.name!r}: must be an identifier, "
-                              f"distinct from the parameter names")
-        seen.add(s.name)
-        if isinstance(s.initial, str) and s.initial != "pressure":
-            raise PluginError(f"{where}: {name} state {s.name}: initial must be a number or "
+    for what, items in (("state", component.states), ("constant", component.constants)):
+        for item in items:
+            if not item.name.isidentifier() or item.name in seen:
+                raise PluginError(f"{where}: {name} {what} {item.name!r}: must be an "
+                                  f"identifier, distinct from the other names it declares")
+            seen.add(item.name)
+    for st in component.states:
+        if isinstance(st.initial, str) and st.initial != "pressure":
+            raise PluginError(f"{where}: {name} state {st.name}: initial must be a number or "
                               f"'pressure'")
-    for c in component.constants:
-        if not c.name.isidentifier() or c.name in seen:
-            raise PluginError(f"{where}: {name} constant {c.name!r}: must be an identifier, "
-                              f"distinct from parameters and states")
-        seen.add(c.name)
 
 
 def register(components: Iterable, where: str) -> list[str]:
