@@ -138,6 +138,14 @@ def _param_help() -> str:
     return "\n  ".join(textwrap.wrap(text, 76))
 
 
+def _add_executor_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                   help="run on a Dask cluster: a scheduler address, or 'local' for a "
+                        "LocalCluster on this machine (default: a local process pool)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: the cores; 1: in this process)")
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
                    help="load components (controllers, valve drivers) from a file (repeatable)")
@@ -196,6 +204,7 @@ def _build_parser() -> argparse.ArgumentParser:
     t.add_argument("job", type=Path, metavar="JOB.toml")
     t.add_argument("--out", type=Path, default=None,
                    help="output folder for result.json (default: runs/tune-JOBNAME)")
+    _add_executor_options(t)
     _add_common(t)
 
     c = sub.add_parser("compare", help="preset gains (and result files) x controllers x "
@@ -205,6 +214,9 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, default=Path("runs") / "compare",
                    help="output folder (default: runs/compare)")
     c.add_argument("--jobs", type=int, default=None, help="worker processes (default: cores)")
+    c.add_argument("--scheduler", default=None, metavar="ADDRESS|local",
+                   help="run on a Dask cluster: a scheduler address, or 'local' for a "
+                        "LocalCluster on this machine (default: a local process pool)")
     c.add_argument("--preset", default=None, metavar="NAME_OR_FILE",
                    help="preset name or TOML file (default: thesis)")
     c.add_argument("--controllers", default=None, metavar="NAME,NAME,...",
@@ -321,7 +333,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               flush=True)
 
     with _progress() as report:
-        path = tune(job, out, log, progress=report)
+        path = tune(job, out, log, progress=report, scheduler=args.scheduler,
+                    workers=args.workers)
     doc = json.loads(path.read_text())
     state = "complete" if doc["complete"] else "INCOMPLETE (interrupted)"
     print(f"wrote {path} ({state}): exact J {doc['normaliser']} "
@@ -379,7 +392,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 gain_sets, args.out, args.jobs, SWEEP_SAMPLE_TIMES if sweep is None else sweep,
                 report, command="pneumodel compare " + " ".join(map(str, args.results)),
                 preset=preset, controllers=names, scenarios=scenarios,
-                announce=announce_compile,
+                announce=announce_compile, scheduler=args.scheduler,
             )
         except SimulationFailure as exc:
             print(f"pneumodel: {exc}; report not written", file=sys.stderr)

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..components.registry import controllers, load_plugins, plugin_paths
+from ..components.registry import controllers
+from ..executors import open_executor, run_all
 from ..parameters import InputError, Preset, check_controller, load_preset
 from ..simulation.scenarios import SCENARIOS, Scenario
 
@@ -254,43 +253,12 @@ def run_parallel(
     n_jobs: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     announce: Callable | None = None,
+    scheduler: str | None = None,
 ) -> list:
-    """``[fn(job) for job in jobs]`` on a process pool of ``n_jobs`` (default: cores).
+    """``[fn(job) for job in jobs]`` on the executor of ``scheduler`` with ``n_jobs`` workers
+    (default: a local process pool, one per core); see :mod:`pneumodel.executors`.
 
-    Worker processes load the same plugin files as this process before their first job."""
+    Ctrl-C raises :class:`~pneumodel.executors.Interrupted` with the finished results."""
     _prebuild(jobs, announce)
-    n_jobs = n_jobs or os.cpu_count() or 1
-    if n_jobs < 1:
-        raise InputError(f"--jobs = {n_jobs}: allowed range [1, inf)")
-    results = [None] * len(jobs)
-    try:
-        if n_jobs == 1:
-            for i, job in enumerate(jobs):
-                results[i] = fn(job)
-                if progress:
-                    progress(i + 1, len(jobs))
-            return results
-        with ProcessPoolExecutor(max_workers=n_jobs, initializer=load_plugins,
-                                 initargs=(plugin_paths(),)) as pool:
-            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-            done = 0
-            try:
-                for future in as_completed(futures):
-                    results[futures[future]] = future.result()
-                    done += 1
-                    if progress:
-                        progress(done, len(jobs))
-            except KeyboardInterrupt:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-    except KeyboardInterrupt:
-        raise Interrupted([r for r in results if r is not None]) from None
-    return results
-
-
-class Interrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`run_parallel`; ``finished`` holds the results completed so far."""
-
-    def __init__(self, finished: list) -> None:
-        super().__init__()
-        self.finished = finished
+    with open_executor(scheduler, n_jobs) as executor:
+        return run_all(fn, jobs, executor, progress)

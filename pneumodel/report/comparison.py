@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ..executors import Interrupted
 from .compare import (
     SWEEP_SAMPLE_TIMES,
     GainSet,
-    Interrupted,
     jobs_for,
     run_job,
     run_parallel,
@@ -33,6 +33,7 @@ def write_comparison(
     controllers: Sequence[str] | None = None,
     scenarios: Sequence | None = None,
     announce: Callable | None = None,
+    scheduler: str | None = None,
 ) -> dict[str, Path]:
     """Run every gain set x controller x scenario and the T_s sweep; write the report.
 
@@ -60,15 +61,15 @@ def write_comparison(
     scenarios = tuple(SCENARIOS) if scenarios is None else tuple(scenarios)
     try:
         runs = run_parallel(run_job, jobs_for(gain_sets, scenarios, preset, controllers), jobs,
-                            stage("runs"), announce)
+                            stage("runs"), announce, scheduler)
     except Interrupted as exc:
         # Keep the finished rows (written atomically); no report or figures from a part.
         out_dir.mkdir(parents=True, exist_ok=True)
-        write_table(exc.finished, out_dir / "table.csv")
+        write_table([exc.finished[i] for i in sorted(exc.finished)], out_dir / "table.csv")
         raise
     sweep = (
         run_parallel(run_sweep_job, sweep_jobs(controllers, sweep_times, preset), jobs,
-                     stage("T_s sweep"), announce)
+                     stage("T_s sweep"), announce, scheduler)
         if sweep_times
         else []
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -92,13 +93,35 @@ def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: 
         raise SimulationFailure((k0 + i) * ts, state, why)
 
 
+#: Libraries built or loaded in this process: a worker of a sweep loads each once.
+_BUILT: dict[tuple, BuildResult] = {}
+
+
+def _built(key: str, make: Callable[[], BuildResult]) -> BuildResult:
+    """``make()`` once per process (and cache folder); later calls report "cache"."""
+    from ..codegen.compile import cache_dir
+
+    try:
+        where = str(cache_dir())
+    except OSError:
+        where = ""
+    full = (key, where)
+    if full in _BUILT:
+        hit = _BUILT[full]
+        return dataclasses.replace(hit, origin="cache") if hit.origin == "compiled" else hit
+    result = _BUILT[full] = make()
+    return result
+
+
 def build_loop(options: ModelOptions, compiled: bool = True,
                announce: Callable[[str], None] | None = None) -> BuildResult:
     """The chunked closed loop of ``options``: compiled (from the cache) or the casadi VM.
 
-    ``announce(message)`` is called before a library is compiled (a cache miss)."""
-    return build(chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled,
-                 announce=announce)
+    ``announce(message)`` is called before a library is compiled (a cache miss). Loaded once
+    per process."""
+    return _built(f"loop {options!r} {compiled}", lambda: build(
+        chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled,
+        announce=announce))
 
 
 def _caller(built: BuildResult):
@@ -181,8 +204,9 @@ def simulate(
     fingerprint = model_fingerprint(options)
     built = build_loop(options, compiled, announce)
     fn = _caller(built)
-    flow_built = build(delivered_flow_function(CHUNK), delivered_flow_fingerprint(),
-                       compiled=compiled, announce=announce)
+    flow_built = _built(f"flows {compiled}", lambda: build(
+        delivered_flow_function(CHUNK), delivered_flow_fingerprint(), compiled=compiled,
+        announce=announce))
     flows = _caller(flow_built)
 
     ts = sim.sample_time

@@ -37,13 +37,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ..components.registry import load_plugins, plugin_paths
+from ..executors import open_executor
 from ..parameters import InputError, Preset, gain_specs
 from ..simulation.scenarios import Scenario
 from .jobs import TuningJob
@@ -125,12 +126,14 @@ class ExactObjective:
     or give a zero normaliser for a term with positive weight: J would be undefined.
     """
 
-    def __init__(self, job: TuningJob, jobs: int | None = None) -> None:
+    def __init__(self, job: TuningJob, jobs: int | None = None,
+                 scheduler: str | None = None) -> None:
         n_jobs = min(os.cpu_count() or 1, len(job.scenarios)) if jobs is None else jobs
         if not isinstance(n_jobs, int) or n_jobs < 1:
             raise InputError(f"--jobs = {jobs}: allowed range [1, inf) (integer)")
         self.job = job
         self.jobs = n_jobs
+        self.scheduler = scheduler
         self.variable_names: tuple[str, ...] = job.variable_names
         self.scenarios: dict[str, Scenario] = {
             name: sc for (name, _), sc in zip(job.scenarios, job.scenario_objects())
@@ -152,8 +155,8 @@ class ExactObjective:
         self.evaluations: list[Evaluation] = []
         #: Calls of :meth:`evaluate` answered from the cache.
         self.cache_hits = 0
-        self._pool: ProcessPoolExecutor | None = None
-        if n_jobs > 1:
+        self._pool: Executor | None = None
+        if n_jobs > 1 or scheduler is not None:
             self._prebuild()
 
         #: The gains the normalisers come from: the preset's (thesis) or the job's start.
@@ -262,7 +265,7 @@ class ExactObjective:
                 self.cache_hits += 1
             else:
                 todo[key] = full
-        if self.jobs > 1 and len(todo) > 1:
+        if (self.jobs > 1 or self.scheduler is not None) and len(todo) > 1:
             c, ts, n = self.job.controller, self.job.simulation_settings(), len(self.scenarios)
             tasks = [(c, sc, dict(g), ts, self.preset) for g in todo.values()
                      for sc in self.scenarios.values()]
@@ -318,7 +321,7 @@ class ExactObjective:
         """
         c, ts = self.job.controller, self.job.simulation_settings()
         tasks = [(c, sc, dict(gains), ts, self.preset) for sc in self.scenarios.values()]
-        if self.jobs == 1 or len(tasks) == 1:
+        if (self.jobs == 1 and self.scheduler is None) or len(tasks) == 1:
             results = []
             for task in tasks:
                 results.append(_run_task(task))
@@ -350,17 +353,18 @@ class ExactObjective:
                                    settings=self.job.simulation_settings())
         build_loop(options)
 
-    def _executor(self) -> ProcessPoolExecutor:
+    def _executor(self) -> Executor:
+        """The executor of the evaluations (:mod:`pneumodel.executors`), opened on first use
+        and held until :meth:`close`."""
         if self._pool is None:
-            workers = min(self.jobs, len(self.scenarios), os.cpu_count() or 1)
-            self._pool = ProcessPoolExecutor(max_workers=max(workers, 1), initializer=load_plugins,
-                                             initargs=(plugin_paths(),))
+            self._stack = ExitStack()
+            self._pool = self._stack.enter_context(open_executor(self.scheduler, self.jobs))
         return self._pool
 
     def close(self) -> None:
-        """Shut the worker pool down (a no-op when serial)."""
+        """Shut the executor down (a no-op when serial)."""
         if self._pool is not None:
-            self._pool.shutdown()
+            self._stack.close()
             self._pool = None
 
     def __enter__(self) -> ExactObjective:

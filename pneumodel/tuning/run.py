@@ -92,11 +92,14 @@ def _peak_memory_mb() -> float:
 
 
 def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None,
-         progress: Callable[..., None] | None = None) -> Path:
+         progress: Callable[..., None] | None = None, scheduler: str | None = None,
+         workers: int | None = None) -> Path:
     """Run the job; write ``out_dir/result.json`` (atomically) and return its path.
 
     ``log(message)`` gets one line per phase and stage; ``progress(task, done, total, info)``
-    (a progress display) gets every surrogate rollout and every baseline evaluation.
+    (a progress display) gets every surrogate rollout and every baseline evaluation. The
+    exact evaluations run on the executor of ``scheduler`` with ``workers``
+    (:mod:`pneumodel.executors`; default: a local pool); results do not depend on them.
     """
     opts = solver_options(job)
     widths = opts.relative_widths
@@ -118,7 +121,7 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
         "versions": versions(),
         **({"plugins": list(plugin_paths())} if plugin_paths() else {}),
     }
-    with ExactObjective(job) as exact:
+    with ExactObjective(job, workers, scheduler) as exact:
         doc["thesis"] = _evaluation_doc(exact.thesis)
         if job.normalise != "thesis":
             doc["reference"] = _evaluation_doc(exact.reference)
