@@ -207,6 +207,14 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_executor_options(t)
     _add_common(t)
 
+    w = sub.add_parser("sweep", help="a grid, Sobol or Monte Carlo sweep of plant parameters, "
+                       "gains and settings: results.parquet, trajectories.nc, figures")
+    w.add_argument("sweep", type=Path, metavar="SWEEP.toml")
+    w.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: runs/sweep-NAME)")
+    _add_executor_options(w)
+    _add_common(w)
+
     c = sub.add_parser("compare", help="preset gains (and result files) x controllers x "
                        "scenarios: table, report, figures")
     c.add_argument("results", nargs="*", type=Path, metavar="RESULT.json",
@@ -343,6 +351,25 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0 if doc["complete"] else 130
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweeps.files import load_sweep
+    from .sweeps.output import require_scale
+    from .sweeps.run import run_sweep
+
+    require_scale()
+    sweep = load_sweep(args.sweep)
+    out = args.out or Path("runs") / f"sweep-{sweep.name}"
+    check_output_dir(out)
+    with _progress() as report:
+        on_run = None if report is None else (lambda d, t: report("sweep runs", d, t))
+        paths = run_sweep(sweep, out, args.scheduler, args.workers, on_run, announce_compile,
+                          command=f"pneumodel sweep {args.sweep}")
+    doc = json.loads(paths["summary"].read_text())
+    print(f"wrote {paths['table']} ({doc['finished']} runs, {doc['failed']} failed, "
+          f"{doc['runs_per_second']:.3g} runs/s) and {paths['summary']}")
+    return 0
+
+
 def _parse_times(text: str | None) -> tuple[float, ...] | None:
     if text is None:
         return None
@@ -460,14 +487,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_compare(args)
         if args.command == "tune":
             return _cmd_tune(args)
+        if args.command == "sweep":
+            return _cmd_sweep(args)
         return _cmd_simulate(args)
     except InputError as exc:
         print(f"pneumodel: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("pneumodel: interrupted; no partial result files written (compare: the finished "
-              "rows are in table.csv)" if args.command == "compare" else
-              "pneumodel: interrupted; no partial result files written", file=sys.stderr)
+        kept = {"compare": " (compare: the finished rows are in table.csv)",
+                "sweep": " (sweep: the finished rows are in results.parquet, sweep.json says "
+                         "complete: false)"}.get(args.command, "")
+        print(f"pneumodel: interrupted; no partial result files written{kept}", file=sys.stderr)
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -1,0 +1,1 @@
+"""Parameter sweeps: the varied inputs, the designs that sample them, and their runs."""

@@ -1,0 +1,190 @@
+"""Sweep files (TOML), validated into a frozen :class:`Sweep`.
+
+::
+
+    name = "adrc-mass"              # optional, default: the file stem
+    preset = "thesis"               # a preset name or file (relative to the sweep file)
+    controllers = ["adrc"]          # registered controllers
+    gains = ["thesis"]              # "thesis" (the preset's), a tune result.json or simulate
+                                    #   metrics.json (relative), or inline tables:
+                                    #   { name = "mine", controller = "adrc", omega_c = 3e4 }
+    scenarios = ["free"]            # built-in names or scenario files (relative)
+    seed = 11
+    trajectories = false            # also write trajectories.nc (optional)
+    [settings]                      # optional simulation settings (sample_time, substeps, ...)
+    [design]                        # kind = "grid" | "sobol" | "monte-carlo", samples
+    [variables.mass]                # any plant parameter, gain (of the controllers that have
+    distribution = "uniform"        #   it) or numeric setting; see pneumodel.sweeps.design
+    low = 0.08
+    high = 0.15
+
+Bad files raise :class:`~pneumodel.validation.InputError` naming ``sweep.KEY``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from ..parameters import Parameters, Preset, check_controller, gain_specs, load_preset
+from ..simulation.scenarios import Scenario, get_scenario
+from ..validation import InputError
+from .design import Design, Variable, design_points, parse_design, parse_variables
+
+_TOP = ("name", "description", "preset", "controllers", "gains", "scenarios", "seed",
+        "trajectories", "settings", "design", "variables")
+#: Settings a sweep may vary (numbers); the others are structural and set in [settings].
+NUMERIC_SETTINGS = ("sample_time", "substeps")
+
+
+@dataclass(frozen=True)
+class GainSetSpec:
+    """A named gain set: gains per controller it covers."""
+
+    name: str
+    gains: Mapping[str, Mapping[str, float | str]]
+    source: str
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep. ``targets`` maps each variable to "parameter", "gain" or "setting"."""
+
+    name: str
+    description: str
+    preset: Preset
+    controllers: tuple[str, ...]
+    gain_sets: tuple[GainSetSpec, ...]
+    scenarios: tuple[Scenario, ...]
+    design: Design
+    variables: tuple[Variable, ...]
+    targets: Mapping[str, str]
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    trajectories: bool = False
+    source: str = "<mapping>"
+    document: Mapping[str, Any] = field(default_factory=dict)
+
+    def points(self) -> list[dict[str, float]]:
+        """The design's input points (seeded: identical on every call)."""
+        return design_points(self.variables, self.design)
+
+
+def _list_of(where: str, value: Any, kind: type = str) -> list:
+    if isinstance(value, kind):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise InputError(f"{where}: expected a non-empty list")
+    return value
+
+
+def _resolve(source: str, name: str) -> str:
+    if (name.endswith((".toml", ".json")) and not Path(name).is_absolute()
+            and source.endswith(".toml")):
+        return str(Path(source).parent / name)
+    return name
+
+
+def _gain_sets(raw: list, preset: Preset, controllers: tuple[str, ...], source: str
+               ) -> tuple[GainSetSpec, ...]:
+    from ..report.compare import load_gain_set, preset_gain_set
+
+    out = []
+    for i, item in enumerate(raw):
+        where = f"sweep.gains[{i}]"
+        if item in ("thesis", "preset"):
+            gs = preset_gain_set(preset, controllers)
+            out.append(GainSetSpec(gs.name, gs.gains, gs.source))
+        elif isinstance(item, str):
+            gs = load_gain_set(_resolve(source, item), preset)
+            out.append(GainSetSpec(gs.name, gs.gains, gs.source))
+        elif isinstance(item, Mapping):
+            item = dict(item)
+            name = item.pop("name", f"inline{i}")
+            controller = item.pop("controller", controllers[0] if len(controllers) == 1 else None)
+            if controller is None:
+                raise InputError(f"{where}: name its controller (the sweep has several)")
+            check_controller(controller, f"{where}.")
+            preset.with_overrides(controller, gains=item)  # names and ranges
+            out.append(GainSetSpec(str(name), {controller: item}, "inline"))
+        else:
+            raise InputError(f"{where}: expected \"thesis\", a result file or an inline table")
+    names = [g.name for g in out]
+    if len(set(names)) != len(names):
+        raise InputError(f"sweep.gains: two gain sets share a name ({names})")
+    return tuple(out)
+
+
+def _targets(variables: tuple[Variable, ...], controllers: tuple[str, ...], driver: str
+             ) -> dict[str, str]:
+    plant = {f.name for f in fields(Parameters)}
+    gains = set().union(*(gain_specs(c, driver) for c in controllers))
+    out = {}
+    for v in variables:
+        if v.name in plant:
+            out[v.name] = "parameter"
+        elif v.name in gains:
+            out[v.name] = "gain"
+        elif v.name in NUMERIC_SETTINGS:
+            out[v.name] = "setting"
+        else:
+            raise InputError(
+                f"sweep.variables.{v.name}: not a plant parameter, a gain of "
+                f"{', '.join(controllers)} or a setting ({', '.join(NUMERIC_SETTINGS)})")
+    return out
+
+
+def sweep_from_mapping(doc: Mapping[str, Any], source: str = "<mapping>",
+                       default_name: str = "sweep") -> Sweep:
+    """Validate a parsed sweep file."""
+    unknown = [k for k in doc if k not in _TOP]
+    if unknown:
+        raise InputError(f"sweep: unknown key {unknown[0]}; allowed: {', '.join(_TOP)}")
+    for key in ("controllers", "scenarios", "seed", "design", "variables"):
+        if key not in doc:
+            raise InputError(f"sweep: missing {key}")
+    try:
+        preset = load_preset(_resolve(source, doc.get("preset", "thesis")))
+    except InputError as exc:
+        raise InputError(f"sweep.preset: {exc}") from None
+    controllers = tuple(_list_of("sweep.controllers", doc["controllers"]))
+    for c in controllers:
+        check_controller(c, "sweep.")
+    scenarios = []
+    for name in _list_of("sweep.scenarios", doc["scenarios"]):
+        try:
+            scenarios.append(get_scenario(_resolve(source, name)))
+        except InputError as exc:
+            raise InputError(f"sweep.scenarios: {exc}") from None
+    gain_sets = _gain_sets(_list_of("sweep.gains", doc.get("gains", ["thesis"]), (str, dict)),
+                           preset, controllers, source)
+    settings = dict(doc.get("settings", {}))
+    preset.with_overrides(controllers[0], simulation=settings)  # names and ranges
+    variables = parse_variables(doc["variables"])
+    design = parse_design(doc["design"], doc["seed"], variables)
+    trajectories = doc.get("trajectories", False)
+    if not isinstance(trajectories, bool):
+        raise InputError("sweep.trajectories: expected true or false")
+    name = doc.get("name", default_name)
+    if not isinstance(name, str) or not name.strip():
+        raise InputError("sweep.name: expected a non-empty string")
+    return Sweep(
+        name=name, description=str(doc.get("description", "")), preset=preset,
+        controllers=controllers, gain_sets=gain_sets, scenarios=tuple(scenarios),
+        design=design, variables=variables,
+        targets=_targets(variables, controllers, preset.simulation.driver),
+        settings=settings, trajectories=trajectories, source=source, document=dict(doc))
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and validate a sweep file; its name defaults to the file stem."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"sweep {path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"sweep {path}: malformed TOML ({exc})") from None
+    return sweep_from_mapping(doc, str(path), path.stem)
