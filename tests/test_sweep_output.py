@@ -90,6 +90,8 @@ def test_parquet_rejects_bad_input(tmp_path):
         write_table([{"run": 0, "extra": 1.0}], tmp_path / "t.parquet", columns=["run"])
     with pytest.raises(InputError, match=r"values of types \['float', 'str'\]"):
         write_table([{"a": 1.0}, {"a": "x"}], tmp_path / "t.parquet")
+    with pytest.raises(InputError, match=r"values of types \['list'\]"):
+        write_table([{"a": [1.0]}], tmp_path / "t.parquet")
     with pytest.raises(InputError, match="reserved"):
         write_table([{"a": 1.0}], tmp_path / "t.parquet", metadata={"pandas": "x"})
     assert list(tmp_path.iterdir()) == []
@@ -180,6 +182,12 @@ def test_netcdf_round_trip(tmp_path):
         held = np.searchsorted(tr["t"], t + 1e-9 * t[-1], side="right") - 1
         np.testing.assert_array_equal(row["mode1"].values, tr["mode1"][held])
         assert set(np.unique(row["mode2"].values)) <= {-1, 0, 1}
+
+
+def test_netcdf_without_runs(tmp_path):
+    # Every run failed: still a file, with an empty run dimension.
+    write_trajectories([], tmp_path / "none.nc")
+    assert read_trajectories(tmp_path / "none.nc").sizes["run"] == 0
 
 
 def test_netcdf_rejects_mismatched_signals(tmp_path):

@@ -115,13 +115,10 @@ def rank_correlations(table: pandas.DataFrame, inputs: Sequence[str],
 
 
 def _group_label(controller: str, gain_set: str) -> str:
-    from ..report.labels import label
+    from ..components.registry import controllers
 
-    try:
-        name = label(controller)
-    except KeyError:  # a controller not in this installation's registry: its own name
-        name = controller
-    return f"{name} / {gain_set}"
+    spec = controllers().get(controller)  # one not in this installation: its own name
+    return f"{spec.label if spec else controller} / {gain_set}"
 
 
 def _groups(table: pandas.DataFrame) -> _Groups:
@@ -145,7 +142,7 @@ def _bins(values: np.ndarray, log: bool) -> np.ndarray:
     n = int(np.clip(np.sqrt(values.size) * 2, 10, 40))
     if log:
         lo, hi = values.min(), values.max()
-        if hi <= lo * 1.01:
+        if hi <= lo * 1.01:  # (nearly) one value: widened, as histogram_bin_edges does
             lo, hi = lo / 1.5, hi * 1.5
         return np.geomspace(lo, hi, n + 1)
     return np.histogram_bin_edges(values, bins=n)
@@ -222,8 +219,9 @@ def _failures(table: pandas.DataFrame, ok: np.ndarray, groups: _Groups, path: Pa
     ax.grid(axis="x", visible=False)
     ax.set_title(f"Failure rate per scenario: {int((~ok).sum())} of {len(table)} runs failed "
                  "(bar labels: failed/total)")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
-              title="controller / gain set")
+    if groups:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                  title="controller / gain set")
     _save(fig, path)
 
 

@@ -147,6 +147,31 @@ def check_tasks(tasks: list[PointTask], announce: Callable | None = None) -> lis
     return sorted(notes)
 
 
+#: Metrics summarised per group in sweep.json.
+SUMMARY_METRICS = ("iae_position_m_s", "switches_per_second", "sse_position_m",
+                   "delivered_effort_kg")
+
+
+def group_statistics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (gain set, controller, scenario): runs, failures, failure rate, and the median and
+    95th percentile of the main metrics over the successful runs."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["gain_set"], r["controller"], r["scenario"]), []).append(r)
+    out = []
+    for (gs, c, sc), members in groups.items():
+        ok = [r for r in members if r["failure"] is None]
+        entry = {"gain_set": gs, "controller": c, "scenario": sc, "runs": len(members),
+                 "failed": len(members) - len(ok),
+                 "failure_rate": (len(members) - len(ok)) / len(members)}
+        for m in SUMMARY_METRICS:
+            values = np.array([r[m] for r in ok], dtype=float)
+            entry[m] = ({"median": float(np.median(values)),
+                         "p95": float(np.percentile(values, 95))} if values.size else None)
+        out.append(entry)
+    return out
+
+
 def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
               announce: Callable | None = None, command: str = "pneumodel sweep"
@@ -193,6 +218,7 @@ def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
         paths.update(figures)
     failed = sum(1 for r in rows if r["failure"] is not None)
     summary = {
+        "groups": group_statistics(rows),
         "name": sweep.name, "source": sweep.source, "command": command, "complete": complete,
         "runs": len(tasks), "finished": len(rows), "failed": failed,
         "failure_rate": failed / len(rows) if rows else None,

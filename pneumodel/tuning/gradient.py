@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .objective import Evaluation
+from .objective import Evaluation, risk_weights
 from .surrogate import Surrogate, SurrogateSpec
 
 #: Surrogate cost reported where the surrogate diverges (J is ~1 per unit weight elsewhere).
@@ -150,7 +150,11 @@ class SurrogateObjective:
                                    settings=job.simulation_settings())
         spec = SurrogateSpec(job.controller, names, options.eso_input, options.impedance_form,
                              options.substeps, options.driver, options.pressure_split)
-        self.surrogate = Surrogate(spec, scenarios, job.horizon, preset=exact.preset,
+        #: One rollout per plant and scenario (plant-major, as the exact objective); they run
+        #: in threads (the Surrogate's executor).
+        self.plants = exact.plants
+        entries = tuple((sc, plant) for plant in self.plants for sc in scenarios)
+        self.surrogate = Surrogate(spec, entries, job.horizon, preset=exact.preset,
                                    fixed=fixed, sample_time=job.sample_time, chunk=chunk)
         effort = [exact.reference_metrics[s]["control_effort"] for s in self.weights]
         duration = job.horizon
@@ -185,10 +189,19 @@ class SurrogateObjective:
         if self.fixed_scales:
             return
         metrics = self.surrogate.evaluate(self._z_thesis, self.widths)
+        # The nominal plant's rollouts come first: they normalise, as in the exact objective.
         self.normalisers = {s: {k: getattr(m, k) for k in ("iae_position_m_s",
                                                            "switches_per_second",
                                                            "control_effort")}
                             for s, m in zip(self.weights, metrics)}
+
+    def _aggregate(self, per_plant: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray]:
+        """J_sur and its gradient over the plants, as the exact objective aggregates them."""
+        job = self.exact.job
+        weights = risk_weights([c for c, _ in per_plant], job.risk, job.alpha)
+        cost = float(sum(wt * c for wt, (c, _) in zip(weights, per_plant)))
+        grad = sum(wt * g for wt, (_, g) in zip(weights, per_plant))
+        return cost, np.asarray(grad, dtype=float)
 
     def value_and_gradient(self, z: np.ndarray) -> tuple[float, np.ndarray]:
         """J_sur(z) and dJ_sur/dz at the current widths.
@@ -214,15 +227,20 @@ class SurrogateObjective:
             self._cache[key] = out
             return out
         total = sum(self.weights.values())
-        cost, grad = 0.0, np.zeros(len(z))
-        for sc, m in zip(self.weights, metrics):
-            ws = self.weights[sc] / total
-            for weight, key_m in ((w.tracking, "iae_position_m_s"),
-                                  (w.switching, "switches_per_second"),
-                                  (w.effort, "control_effort")):
-                if weight:
-                    cost += ws * weight * getattr(m, key_m) / norm[sc][key_m]
-                    grad += ws * weight * m.gradient[key_m] / norm[sc][key_m]
+        n_sc = len(self.weights)
+        per_plant = []
+        for p in range(len(self.plants)):
+            cost, grad = 0.0, np.zeros(len(z))
+            for sc, m in zip(self.weights, metrics[p * n_sc:(p + 1) * n_sc]):
+                ws = self.weights[sc] / total
+                for weight, key_m in ((w.tracking, "iae_position_m_s"),
+                                      (w.switching, "switches_per_second"),
+                                      (w.effort, "control_effort")):
+                    if weight:
+                        cost += ws * weight * getattr(m, key_m) / norm[sc][key_m]
+                        grad += ws * weight * m.gradient[key_m] / norm[sc][key_m]
+            per_plant.append((cost, grad))
+        cost, grad = self._aggregate(per_plant)
         self._cache[key] = (cost, grad)
         if self.on_rollout is not None:
             self.on_rollout(self.task, self.rollouts, self.budget, f"surrogate J {cost:.4f}")

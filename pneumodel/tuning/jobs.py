@@ -66,7 +66,8 @@ SCALE_KEYS: tuple[str, ...] = ("iae_position_m_s", "switches_per_second", "contr
 _TOP_KEYS = ("name", "controller", "preset", "seed", "sample_time", "substeps", "horizon",
              "normalise",
              "scenarios", "variables", "start", "fixed", "weights", "scales", "solver",
-             "baseline")
+             "baseline", "uncertainty", "risk", "alpha")
+RISKS: tuple[str, ...] = ("mean", "cvar")
 _WEIGHT_KEYS = ("tracking", "switching", "effort")
 _BASELINE_KEYS = ("method", "max_evaluations")
 _NONNEGATIVE = Bound(0.0, None)
@@ -98,6 +99,25 @@ class BaselineOptions:
 
     method: str = "nelder-mead"
     max_evaluations: int = 60
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """The spread of the plant a robust job tunes against: Monte Carlo samples of plant
+    parameters (distributions as in sweeps, :mod:`pneumodel.sweeps.design`), seeded."""
+
+    variables: tuple
+    samples: int
+    seed: int
+
+    def points(self) -> list[dict[str, float]]:
+        from ..sweeps.design import Design, design_points
+
+        return design_points(self.variables, Design("monte-carlo", self.samples, self.seed))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"samples": self.samples, "seed": self.seed,
+                "variables": {v.name: v.as_dict() for v in self.variables}}
 
 
 @dataclass(frozen=True)
@@ -133,6 +153,16 @@ class TuningJob:
     normalise: str = "thesis"
     scales: tuple[tuple[str, float], ...] = ()
     substeps: int | None = None
+    uncertainty: Uncertainty | None = None
+    risk: str = "mean"
+    alpha: float = 0.8
+
+    def plants(self) -> list[dict[str, float]]:
+        """Parameter overrides of every plant J is taken over: the nominal plant ({}) first,
+        then the sampled ones (none without [uncertainty])."""
+        if self.uncertainty is None:
+            return [{}]
+        return [{}, *self.uncertainty.points()]
 
     def simulation_settings(self) -> dict[str, Any]:
         """Settings of every simulation of the job: T_s and, if the job gives them, the RK4
@@ -181,6 +211,8 @@ class TuningJob:
             "fixed": dict(self.fixed),
             "weights": {k: getattr(self.weights, k) for k in _WEIGHT_KEYS},
             **({"scales": dict(self.scales)} if self.scales else {}),
+            **({"uncertainty": self.uncertainty.as_dict(), "risk": self.risk,
+                "alpha": self.alpha} if self.uncertainty is not None else {}),
             "solver": dict(self.solver),
             "baseline": {k: getattr(self.baseline, k) for k in _BASELINE_KEYS},
         }
@@ -416,6 +448,7 @@ def job_from_mapping(
         scenarios=tuple(scenarios), variables=variables, start=start, fixed=fixed,
         weights=weights, solver=solver, baseline=BaselineOptions(method, budget), source=source,
         preset=preset_name, normalise=normalise, scales=scales, substeps=substeps,
+        **_robust(doc),
     )
 
 
@@ -431,3 +464,42 @@ def load_job(path: str | Path) -> TuningJob:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"job {path}: malformed TOML ({exc})") from None
     return job_from_mapping(doc, source=str(path), default_name=path.stem)
+
+
+def _robust(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """``uncertainty``, ``risk`` and ``alpha`` of a job (robust tuning), validated.
+
+    J is then the mean or the CVaR_alpha (the mean of the worst 1 - alpha) of the per-plant
+    cost over the nominal plant and the sampled ones."""
+    from dataclasses import fields as dc_fields
+
+    from ..parameters import Parameters
+    from ..sweeps.design import parse_variables
+
+    raw = doc.get("uncertainty")
+    if raw is None:
+        for key in ("risk", "alpha"):
+            if key in doc:
+                raise InputError(f"job.{key}: only with an [uncertainty] table")
+        return {}
+    raw = _table("job.uncertainty", raw)
+    _no_unknown("job.uncertainty", raw, ("samples", "seed", "variables"))
+    for key in ("samples", "seed", "variables"):
+        if key not in raw:
+            raise InputError(f"job.uncertainty: missing {key}")
+    samples = _integer("job.uncertainty.samples", raw["samples"], Bound(1, 10_000))
+    seed = _integer("job.uncertainty.seed", raw["seed"], Bound(0, None))
+    variables = parse_variables(_table("job.uncertainty.variables", raw["variables"]),
+                                "job.uncertainty.variables")
+    plant = {f.name for f in dc_fields(Parameters)}
+    for v in variables:
+        if v.name not in plant:
+            raise InputError(f"job.uncertainty.variables.{v.name}: not a plant parameter; "
+                             f"allowed: {', '.join(sorted(plant))}")
+        if v.distribution == "grid":
+            raise InputError(f"job.uncertainty.variables.{v.name}: a distribution, not a grid")
+    risk = doc.get("risk", "mean")
+    if risk not in RISKS:
+        raise InputError(f"job.risk: '{risk}' is unknown; allowed: {', '.join(RISKS)}")
+    alpha = _weight("job.alpha", doc.get("alpha", 0.8), Bound(0.0, 1.0, hi_open=True))
+    return {"uncertainty": Uncertainty(variables, samples, seed), "risk": risk, "alpha": alpha}

@@ -74,20 +74,37 @@ class Evaluation:
     ----------
     gains : the full gain dict simulated (decision variables, fixed and thesis values).
     cost : J (dimensionless); ``inf`` if a scenario failed.
-    metrics : scenario -> {metric: value} for the keys of :data:`METRIC_KEYS`, in job order;
-        after a failure, only the scenarios before the failing one.
-    failure : None, or "scenario: message" of the first failing scenario.
+    metrics : scenario -> {metric: value} for the keys of :data:`METRIC_KEYS`, in job order,
+        on the nominal plant; after a failure there, only the scenarios before the failing one.
+    failure : None, or "scenario: message" of the first failing scenario ("plant k,
+        scenario: message" on a sampled plant of a robust job).
+    plant_costs : per-plant cost J_p (nominal first) of a robust job; J is their mean or
+        CVaR. Empty for a nominal job.
     """
 
     gains: dict[str, float | str]
     cost: float
     metrics: dict[str, dict[str, Any]]
     failure: str | None = None
+    plant_costs: tuple[float, ...] = ()
+
+
+def risk_weights(costs: list[float], risk: str, alpha: float) -> np.ndarray:
+    """Weights of the plants in J: 1/n each (mean), or 1/k on the k = ceil((1 - alpha) n)
+    costliest (CVaR_alpha; its gradient is then the mean gradient of those plants)."""
+    n = len(costs)
+    if n == 1 or risk != "cvar":
+        return np.full(n, 1.0 / n)
+    k = max(1, int(np.ceil((1.0 - alpha) * n - 1e-9)))
+    weights = np.zeros(n)
+    weights[np.argsort(costs, kind="stable")[-k:]] = 1.0 / k
+    return weights
 
 
 def _run_scenario(
     controller: str, scenario: Scenario, gains: Mapping[str, float | str],
     settings: Mapping[str, Any], preset: Preset | None = None,
+    params: Mapping[str, float] | None = None,
 ) -> tuple[dict[str, Any] | None, str | None]:
     """Simulate one scenario: (metrics, None) or (None, failure message).
 
@@ -97,8 +114,8 @@ def _run_scenario(
     from ..simulation.runner import SimulationFailure, simulate
 
     try:
-        r = simulate(controller, scenario, preset, gains=dict(gains),
-                     settings=dict(settings))
+        r = simulate(controller, scenario, preset, params=dict(params or {}),
+                     gains=dict(gains), settings=dict(settings))
     except SimulationFailure as exc:
         return None, str(exc)
     return {k: r.metrics[k] for k in METRIC_KEYS}, None
@@ -159,13 +176,16 @@ class ExactObjective:
         if n_jobs > 1 or scheduler is not None:
             self._prebuild()
 
+        #: Parameter overrides of each plant J is taken over (nominal first; robust jobs).
+        self.plants: list[dict[str, float]] = job.plants()
         #: The gains the normalisers come from: the preset's (thesis) or the job's start.
         self.reference_gains = (self.thesis_gains if job.normalise == "thesis"
                                 else self._full(dict(job.start)))
         ref_name = {"thesis": "the preset's gains", "start": "the start gains",
                     "none": "the start gains"}[job.normalise]
-        metrics, failure = self._simulate(self.reference_gains)
-        if failure is not None:
+        by_plant, failure = self._simulate(self.reference_gains)
+        metrics = by_plant[0] if by_plant else {}
+        if len(metrics) < len(self.scenarios):  # the nominal plant must run: it normalises
             hint = ("; set normalise = \"start\" with a [start] that works, or \"none\""
                     if job.normalise == "thesis" else "; choose another [start]")
             raise InputError(
@@ -192,8 +212,8 @@ class ExactObjective:
                         f"or use normalise = \"none\""
                     )
         #: J at the reference gains (W_track + W_switch + W_effort up to rounding, unless
-        #: normalise = "none").
-        self.reference = Evaluation(dict(self.reference_gains), self._cost(metrics), metrics)
+        #: normalise = "none" or the job is robust).
+        self.reference = self._evaluation(dict(self.reference_gains), (by_plant, failure))
         self._cache[self._key(self.reference_gains)] = self.reference
         #: J at the preset's gains (None if they fail: then J(thesis) = inf is recorded).
         self.thesis = self.reference if job.normalise == "thesis" else \
@@ -266,9 +286,8 @@ class ExactObjective:
             else:
                 todo[key] = full
         if (self.jobs > 1 or self.scheduler is not None) and len(todo) > 1:
-            c, ts, n = self.job.controller, self.job.simulation_settings(), len(self.scenarios)
-            tasks = [(c, sc, dict(g), ts, self.preset) for g in todo.values()
-                     for sc in self.scenarios.values()]
+            n = len(self.scenarios) * len(self.plants)
+            tasks = [t for g in todo.values() for t in self._tasks(g)]
             flat = list(self._executor().map(_run_task, tasks))
             for i, full in enumerate(todo.values()):
                 self._store(full, self._collect(flat[i * n:(i + 1) * n]))
@@ -286,14 +305,37 @@ class ExactObjective:
         full = {k: gains.get(k, self.base_gains[k]) for k in self._order}
         return {k: v if isinstance(v, str) else float(v) for k, v in full.items()}
 
+    def _evaluation(self, full: dict[str, float | str],
+                    simulated: tuple[list[dict[str, dict[str, Any]]], str | None]
+                    ) -> Evaluation:
+        by_plant, failure = simulated
+        nominal = by_plant[0] if by_plant else {}
+        if failure is not None:
+            return Evaluation(full, math.inf, nominal, failure)
+        costs = [self._cost(m) for m in by_plant]
+        robust = len(self.plants) > 1
+        return Evaluation(full, self._aggregate(costs), nominal, None,
+                          tuple(costs) if robust else ())
+
+    def _aggregate(self, costs: Sequence[float]) -> float:
+        """J over the plants: their mean, or CVaR_alpha, the mean of the worst
+        ceil((1 - alpha) n) of them (job ``risk``, ``alpha``); one plant: its cost."""
+        if len(costs) == 1:
+            return costs[0]
+        return float(np.dot(risk_weights(list(costs), self.job.risk, self.job.alpha), costs))
+
     def _store(self, full: dict[str, float | str],
-               simulated: tuple[dict[str, dict[str, Any]], str | None]) -> Evaluation:
-        metrics, failure = simulated
-        cost = math.inf if failure is not None else self._cost(metrics)
-        evaluation = Evaluation(full, cost, metrics, failure)
+               simulated: tuple[list[dict[str, dict[str, Any]]], str | None]) -> Evaluation:
+        evaluation = self._evaluation(full, simulated)
         self._cache[self._key(full)] = evaluation
         self.evaluations.append(evaluation)
         return evaluation
+
+    def _tasks(self, gains: Mapping[str, float | str]) -> list[tuple]:
+        """The simulations of one evaluation: plant-major, scenarios in job order."""
+        c, ts = self.job.controller, self.job.simulation_settings()
+        return [(c, sc, dict(gains), ts, self.preset, plant) for plant in self.plants
+                for sc in self.scenarios.values()]
 
     def _key(self, gains: Mapping[str, float | str]) -> tuple:
         return tuple((k, gains[k]) for k in self._order)
@@ -313,14 +355,14 @@ class ExactObjective:
 
     def _simulate(
         self, gains: Mapping[str, float | str]
-    ) -> tuple[dict[str, dict[str, Any]], str | None]:
-        """Metrics per scenario in job order, stopping at the first failure (in job order).
+    ) -> tuple[list[dict[str, dict[str, Any]]], str | None]:
+        """Metrics per plant (nominal first) and scenario in job order, stopping at the first
+        failure (in that order).
 
-        In parallel every scenario runs and the ones after the first failure are dropped, so
-        the result is the same as the serial one.
+        In parallel every simulation runs and the ones after the first failure are dropped,
+        so the result is the same as the serial one.
         """
-        c, ts = self.job.controller, self.job.simulation_settings()
-        tasks = [(c, sc, dict(gains), ts, self.preset) for sc in self.scenarios.values()]
+        tasks = self._tasks(gains)
         if (self.jobs == 1 and self.scheduler is None) or len(tasks) == 1:
             results = []
             for task in tasks:
@@ -333,14 +375,19 @@ class ExactObjective:
 
     def _collect(
         self, results: Sequence[tuple[dict[str, Any] | None, str | None]]
-    ) -> tuple[dict[str, dict[str, Any]], str | None]:
-        """Per-scenario results (job order) -> metrics up to the first failure, failure."""
-        metrics: dict[str, dict[str, Any]] = {}
-        for name, (m, failure) in zip(self.scenarios, results):
+    ) -> tuple[list[dict[str, dict[str, Any]]], str | None]:
+        """Results (plant-major, job order) -> metrics per plant up to the first failure."""
+        by_plant: list[dict[str, dict[str, Any]]] = []
+        names = list(self.scenarios)
+        for i, (m, failure) in enumerate(results):
+            plant, name = divmod(i, len(names))
+            if name == 0:
+                by_plant.append({})
             if failure is not None:
-                return metrics, f"{name}: {failure}"
-            metrics[name] = m
-        return metrics, None
+                where = names[name] if plant == 0 else f"plant {plant}, {names[name]}"
+                return by_plant, f"{where}: {failure}"
+            by_plant[-1][names[name]] = m
+        return by_plant, None
 
     # -- process pool ------------------------------------------------------------------
 

@@ -81,7 +81,8 @@ def solver_options(job: TuningJob) -> SolverOptions:
 
 def _evaluation_doc(ev: Evaluation) -> dict[str, Any]:
     return {"gains": ev.gains, "exact_cost": ev.cost, "metrics": ev.metrics,
-            **({"failure": ev.failure} if ev.failure else {})}
+            **({"failure": ev.failure} if ev.failure else {}),
+            **({"plant_costs": list(ev.plant_costs)} if ev.plant_costs else {})}
 
 
 def _peak_memory_mb() -> float:
@@ -118,6 +119,8 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
         "normaliser": job.normalise,
         "scenarios": [name for name, _ in job.scenarios], "complete": False,
         "model_hash": model_fingerprint(options), "substeps": options.substeps,
+        **({"plants": job.plants(), "risk": job.risk, "alpha": job.alpha}
+           if job.uncertainty is not None else {}),
         "versions": versions(),
         **({"plugins": list(plugin_paths())} if plugin_paths() else {}),
     }

@@ -182,7 +182,8 @@ class Surrogate:
     Parameters
     ----------
     spec : structure (controller, decision variables, model options).
-    scenarios : scenario names, files or Scenarios; ``horizon`` [s] truncates them.
+    scenarios : scenario names, files or Scenarios, or (scenario, parameter overrides) pairs
+        (the plants of a robust job); ``horizon`` [s] truncates them.
     preset : base configuration (default: thesis); ``fixed`` gains override its gains.
     chunk : samples per compiled call.
     """
@@ -201,11 +202,13 @@ class Surrogate:
         self.scenarios: list[Scenario] = []
         self._inputs = []
         layout = spec.layout
-        for name in scenarios:
+        for entry in scenarios:
+            name, plant = entry if isinstance(entry, tuple) else (entry, {})
             sc = get_scenario(name)
             if horizon is not None:
                 sc = replace(sc, duration=min(horizon, sc.duration))
-            cfg = base.with_overrides(spec.controller, sc.plant_overrides(), fixed, settings)
+            cfg = base.with_overrides(spec.controller, {**sc.plant_overrides(), **plant}, fixed,
+                                      settings)
             p = parameter_vector(layout, cfg.parameters, cfg.gains[spec.controller].as_dict(),
                                  cfg.simulation, sc)
             self.scenarios.append(sc)

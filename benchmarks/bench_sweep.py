@@ -1,0 +1,397 @@
+"""Benchmark `pneumodel sweep`: runs per second on each executor, start-up apart, and peak memory.
+
+The sweep is a Monte Carlo design over ``mass`` (uniform [0.08, 0.15] kg) and ``omega_c``
+(lognormal, median 5e4, sigma 0.3), controller ADRC, thesis preset, on a short step scenario
+(0.05 s, x0 = 0.01 m, one step to 0.03 m: 50 000 controller samples, ~30 ms of simulation per
+run), without trajectories. The sweep and scenario TOML files are written to a temporary
+folder, and ``PNEUMODEL_CACHE_DIR`` points at a fresh temporary folder, warmed by one serial
+one-run sweep (which compiles the library and imports pandas, pyarrow and matplotlib), so that
+no variant compiles and the numbers do not depend on an earlier cache. One LocalCluster is
+started and closed during the warm-up too, so that the first Dask variant does not pay the
+one-off costs of the first cluster of the process.
+
+For each executor variant (local pool with 1 worker = in-process serial executor, local pool
+with 2 worker processes, Dask LocalCluster with 1 and with 2 single-threaded workers):
+
+end-to-end
+    :func:`pneumodel.sweeps.run.run_sweep` of ``--runs`` runs into its own folder (task
+    building, the check of every run, the fan-out, ``results.parquet``, ``sweep.json`` and the
+    three figures); its ``sweep.json`` ``wall_time_s`` (the fan-out inside it) is shown too.
+fan-out
+    only ``open_executor(scheduler, workers)`` + ``run_all(run_point, tasks, executor)``, as
+    run_sweep does it, timed in parts: entering ``open_executor`` (cluster and client start;
+    nothing for the pool, which forks its workers at the first submit), the first ``run_all``
+    of all tasks (cold: worker processes start, import pneumodel and load the compiled
+    library on their first task), then ``--repeats`` more ``run_all`` of the same tasks on the
+    same executor (warm: the per-run cost alone; the best is taken), and closing.
+    start-up = enter + (cold - warm): everything the executor pays once.
+
+Then the speed-up from 1 to 2 workers for each executor (end-to-end, fan-out and warm
+per-run; target >= 1.7x, PASS/MISS printed, never asserted), the Dask overhead per run against
+the local pool at equal workers (warm ms/run difference), the cluster start-up, and whether the
+``results.parquet`` of the four variants are byte-identical (and the fan-out rows equal).
+
+Peak memory: a sweep of ``--memory-runs`` runs and one of ``--runs`` runs (local pool,
+2 workers, no trajectories), each with run_sweep in a fresh ``python -c`` subprocess, which
+reads ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (its own peak: the parent holding the rows,
+writing the table and drawing the figures) and ``RUSAGE_CHILDREN`` (the largest pool worker;
+Linux: KiB) after run_sweep. The growth of the parent's peak per 1000 extra rows is compared
+with the size of the table itself in memory (the rows as Python dicts, as run_sweep holds them,
+plus the pandas frame read back). Parquet file sizes are printed too.
+
+It is a script, not a test: nothing is asserted. Run ``python benchmarks/bench_sweep.py``
+(200 runs, memory check 1000 vs 200) or ``--quick`` (40 runs, memory check 200 vs 40).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench_simulate import machine_facts, print_table, verdict
+
+RUNS = 200
+MEMORY_RUNS = 1000
+QUICK_RUNS = 40
+QUICK_MEMORY_RUNS = 200
+TARGET_SPEEDUP = 1.7
+
+SCENARIO_TOML = """# bench_sweep.py: a short step, 0.05 s at T_s = 1 us
+description = "bench_sweep short step"
+duration = 0.05
+x0 = 0.01
+[reference]
+kind = "steps"
+times = [0.0]
+positions = [0.03]
+"""
+
+SWEEP_TOML = """name = "bench-sweep"
+controllers = ["adrc"]
+scenarios = ["short-step.toml"]
+seed = 11
+trajectories = false
+[design]
+kind = "monte-carlo"
+samples = {samples}
+[variables.mass]
+distribution = "uniform"
+low = 0.08
+high = 0.15
+[variables.omega_c]
+distribution = "lognormal"
+median = 5e4
+sigma = 0.3
+"""
+
+#: (label, scheduler, workers): the executor variants, in the order they run.
+VARIANTS = (("local pool", None, 1), ("local pool", None, 2),
+            ("dask LocalCluster", "local", 1), ("dask LocalCluster", "local", 2))
+
+_MEMORY_SCRIPT = r"""
+import json, resource, sys, time, tracemalloc
+from pathlib import Path
+from pneumodel.sweeps.files import load_sweep
+from pneumodel.sweeps.run import run_sweep
+from pneumodel.sweeps.output import read_table
+
+sweep = load_sweep(sys.argv[1])
+start = time.perf_counter()
+paths = run_sweep(sweep, Path(sys.argv[2]), workers=int(sys.argv[3]))
+wall = time.perf_counter() - start
+own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+# The table itself in memory (read after the peaks: it cannot raise them any more).
+table = read_table(paths["table"])
+frame = int(table.memory_usage(deep=True).sum())
+tracemalloc.start()
+rows = table.to_dict("records")
+dicts = tracemalloc.get_traced_memory()[0]
+tracemalloc.stop()
+print(json.dumps({"self_kib": own, "children_kib": children, "rows": len(table),
+                  "parquet_bytes": paths["table"].stat().st_size, "frame_bytes": frame,
+                  "dict_bytes": dicts, "wall_s": wall,
+                  "fanout_s": json.loads(paths["summary"].read_text())["wall_time_s"]}))
+"""
+
+
+def write_inputs(folder: Path, samples: int) -> Path:
+    """The scenario and a sweep of ``samples`` runs in ``folder``; returns the sweep file."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "short-step.toml").write_text(SCENARIO_TOML)
+    path = folder / "sweep.toml"
+    path.write_text(SWEEP_TOML.format(samples=samples))
+    return path
+
+
+@dataclass
+class Variant:
+    """Measurements of one executor variant."""
+
+    label: str
+    scheduler: str | None
+    workers: int
+    runs: int
+    end_to_end_s: float = 0.0
+    inner_fanout_s: float = 0.0
+    parquet: bytes = b""
+    enter_s: float = 0.0
+    cold_s: float = 0.0
+    warm_s: list[float] = field(default_factory=list)
+    close_s: float = 0.0
+    rows: list = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return f"{self.label}, {self.workers} worker{'s' if self.workers > 1 else ''}"
+
+    @property
+    def fanout_s(self) -> float:
+        """What run_sweep's fan-out costs: start, first run_all, close."""
+        return self.enter_s + self.cold_s + self.close_s
+
+    @property
+    def best_warm_s(self) -> float:
+        return min(self.warm_s)
+
+    @property
+    def startup_s(self) -> float:
+        """Paid once: entering open_executor + what the first batch costs beyond a warm one."""
+        return self.enter_s + self.cold_s - self.best_warm_s
+
+    @property
+    def ms_per_run(self) -> float:
+        """Warm wall time per run (the inverse of the steady throughput)."""
+        return self.best_warm_s / self.runs * 1e3
+
+
+def measure_end_to_end(v: Variant, sweep, out: Path) -> None:
+    from pneumodel.sweeps.run import run_sweep
+
+    start = time.perf_counter()
+    paths = run_sweep(sweep, out, v.scheduler, v.workers)
+    v.end_to_end_s = time.perf_counter() - start
+    v.inner_fanout_s = json.loads(paths["summary"].read_text())["wall_time_s"]
+    v.parquet = paths["table"].read_bytes()
+
+
+def measure_fanout(v: Variant, tasks: list, repeats: int) -> None:
+    from pneumodel.executors import open_executor, run_all
+    from pneumodel.sweeps.run import run_point
+
+    start = time.perf_counter()
+    with open_executor(v.scheduler, v.workers) as executor:
+        v.enter_s = time.perf_counter() - start
+        t = time.perf_counter()
+        results = run_all(run_point, tasks, executor)
+        v.cold_s = time.perf_counter() - t
+        v.rows = [r for r, _ in results]
+        for _ in range(repeats):
+            t = time.perf_counter()
+            run_all(run_point, tasks, executor)
+            v.warm_s.append(time.perf_counter() - t)
+        t = time.perf_counter()
+    v.close_s = time.perf_counter() - t
+
+
+def measure_memory(sweep_path: Path, out: Path, workers: int) -> dict:
+    """run_sweep in a fresh subprocess; its peaks (KiB), the table's sizes (bytes)."""
+    proc = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(sweep_path), str(out),
+                           str(workers)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"memory subprocess failed: {proc.stderr.strip()[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def print_variants(variants: Sequence[Variant]) -> None:
+    table = [["executor", "end-to-end [s]", "runs/s", "of which fan-out [s]", "fan-out [s]",
+              "runs/s", "enter [s]", "first batch [s]", "warm batch [s]", "close [s]",
+              "start-up [s]", "warm runs/s", "ms/run"]]
+    for v in variants:
+        table.append([
+            v.name, f"{v.end_to_end_s:.2f}", f"{v.runs / v.end_to_end_s:.1f}",
+            f"{v.inner_fanout_s:.2f}", f"{v.fanout_s:.2f}", f"{v.runs / v.fanout_s:.1f}",
+            f"{v.enter_s:.2f}", f"{v.cold_s:.2f}", f"{v.best_warm_s:.2f}", f"{v.close_s:.2f}",
+            f"{v.startup_s:.2f}", f"{v.runs / v.best_warm_s:.1f}", f"{v.ms_per_run:.1f}"])
+    print_table(table)
+
+
+def print_speedups(variants: Sequence[Variant]) -> None:
+    table = [["executor", "end-to-end 1 -> 2", "", "fan-out 1 -> 2", "", "warm per-run 1 -> 2",
+              ""]]
+    for label in dict.fromkeys(v.label for v in variants):
+        one = next(v for v in variants if v.label == label and v.workers == 1)
+        two = next(v for v in variants if v.label == label and v.workers == 2)
+        cells = [label]
+        for a, b in ((one.end_to_end_s, two.end_to_end_s), (one.fanout_s, two.fanout_s),
+                     (one.best_warm_s, two.best_warm_s)):
+            cells += [f"{a / b:.2f}x", verdict(a / b >= TARGET_SPEEDUP)]
+        table.append(cells)
+    print_table(table)
+
+
+def print_memory(small: dict, large: dict) -> None:
+    table = [["runs", "parent peak [MiB]", "largest worker peak [MiB]", "parquet [kB]",
+              "rows as dicts [MiB]", "pandas frame [MiB]", "run_sweep [s]", "fan-out runs/s"]]
+    for m in (small, large):
+        table.append([str(m["rows"]), f"{m['self_kib'] / 1024:.1f}",
+                      f"{m['children_kib'] / 1024:.1f}", f"{m['parquet_bytes'] / 1000:.1f}",
+                      f"{m['dict_bytes'] / 2**20:.2f}", f"{m['frame_bytes'] / 2**20:.2f}",
+                      f"{m['wall_s']:.1f}", f"{m['rows'] / m['fanout_s']:.1f}"])
+    print_table(table)
+    extra = large["rows"] - small["rows"]
+    per_k = 1000 / extra
+
+    def growth(key: str, scale: int) -> float:
+        return (large[key] - small[key]) * scale * per_k / 2**20
+
+    parent = growth("self_kib", 1024)
+    worker = growth("children_kib", 1024)
+    table_mem = (large["dict_bytes"] + large["frame_bytes"]) / large["rows"] * 1000 / 2**20
+    print(f"growth per 1000 rows ({small['rows']} -> {large['rows']} runs): parent peak "
+          f"{parent:+.2f} MiB, largest worker peak {worker:+.2f} MiB, parquet "
+          f"{(large['parquet_bytes'] - small['parquet_bytes']) * per_k / 1000:+.1f} kB")
+    print(f"the table itself per 1000 rows: {table_mem:.2f} MiB in memory (rows as dicts + "
+          f"pandas frame), {large['parquet_bytes'] / large['rows']:.0f} B/row in the Parquet "
+          f"file")
+    print(f"parent peak grows no more than ~2x the table per 1000 rows (one copy held, one in "
+          f"write_table/figures; + 2 MiB of RSS noise): {verdict(parent <= 2 * table_mem + 2)}; "
+          f"workers do not grow (< 2 MiB): {verdict(abs(worker) < 2)}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true",
+                        help=f"{QUICK_RUNS} runs, memory check {QUICK_MEMORY_RUNS} vs "
+                             f"{QUICK_RUNS} runs, --repeats 1")
+    parser.add_argument("--runs", type=int, default=None,
+                        help=f"runs of the timed sweeps (default {RUNS}, quick {QUICK_RUNS})")
+    parser.add_argument("--memory-runs", type=int, default=None,
+                        help=f"runs of the large memory sweep (default {MEMORY_RUNS}, quick "
+                             f"{QUICK_MEMORY_RUNS})")
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="warm run_all batches per executor, best taken (default 2, "
+                             "quick 1)")
+    parser.add_argument("--no-memory", action="store_true", help="skip the memory check")
+    parser.add_argument("--keep", action="store_true",
+                        help="keep the temporary folder (inputs, outputs, cache)")
+    args = parser.parse_args(argv)
+    runs = args.runs or (QUICK_RUNS if args.quick else RUNS)
+    memory_runs = args.memory_runs or (QUICK_MEMORY_RUNS if args.quick else MEMORY_RUNS)
+    repeats = args.repeats or (1 if args.quick else 2)
+
+    root = Path(tempfile.mkdtemp(prefix="pneumodel-bench-sweep-"))
+    # Set before anything builds: the pool's and Dask's workers inherit it.
+    os.environ["PNEUMODEL_CACHE_DIR"] = str(root / "cache")
+
+    from pneumodel.sweeps.files import load_sweep
+    from pneumodel.sweeps.run import tasks_of
+
+    print(f"Benchmark: pneumodel sweep, Monte Carlo over mass U[0.08, 0.15] kg and omega_c "
+          f"lognormal(median 5e4, sigma 0.3), ADRC, short step 0.05 s (50 000 samples); "
+          f"{runs} runs per variant, warm batches best of {repeats}")
+    for line in machine_facts():
+        print(line)
+    import dask
+    import distributed
+    print(f"dask {dask.__version__}, distributed {distributed.__version__}; "
+          f"PNEUMODEL_CACHE_DIR = {root / 'cache'} (fresh); inputs and outputs in {root}")
+    print()
+    try:
+        sweep_path = write_inputs(root / "inputs", runs)
+        warm_path = write_inputs(root / "inputs-warm", 1)
+        from pneumodel.executors import open_executor
+        from pneumodel.sweeps.run import run_sweep
+
+        print("warm-up: one-run serial sweep (compiles into the fresh cache) ...", end="",
+              flush=True)
+        t = time.perf_counter()
+        run_sweep(load_sweep(warm_path), root / "out" / "warm-up", workers=1)
+        print(f" {time.perf_counter() - t:.2f} s", flush=True)
+        print("warm-up: first LocalCluster of the process (1 worker), started and closed ...",
+              end="", flush=True)
+        t = time.perf_counter()
+        with open_executor("local", 1):
+            pass
+        print(f" {time.perf_counter() - t:.2f} s", flush=True)
+
+        sweep = load_sweep(sweep_path)
+        tasks = tasks_of(sweep)
+        import pickle
+        print(f"{len(tasks)} runs; one pickled task: {len(pickle.dumps(tasks[0]))} bytes")
+        variants = []
+        for label, scheduler, workers in VARIANTS:
+            v = Variant(label, scheduler, workers, len(tasks))
+            print(f"{v.name}: run_sweep ...", end="", flush=True)
+            measure_end_to_end(v, sweep, root / "out" / f"{scheduler or 'pool'}-{workers}")
+            print(f" {v.end_to_end_s:.2f} s; fan-out ...", end="", flush=True)
+            measure_fanout(v, tasks, repeats)
+            print(f" {v.fanout_s:.2f} s, warm {', '.join(f'{w:.2f}' for w in v.warm_s)} s",
+                  flush=True)
+            variants.append(v)
+
+        memory = None
+        if not args.no_memory:
+            memory = []
+            for n in (runs, memory_runs):
+                print(f"memory: {n}-run sweep, local pool, 2 workers, fresh subprocess ...",
+                      end="", flush=True)
+                path = write_inputs(root / f"inputs-memory-{n}", n)
+                memory.append(measure_memory(path, root / "out" / f"memory-{n}", 2))
+                print(f" {memory[-1]['wall_s']:.1f} s", flush=True)
+    finally:
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+
+    print()
+    print(f"Sweep of {runs} runs on each executor:")
+    print_variants(variants)
+    print("end-to-end: run_sweep (check, fan-out, parquet, sweep.json, figures), of which "
+          "fan-out: its sweep.json wall_time_s; fan-out: open_executor + run_all, timed "
+          "alone: enter + first batch + close; warm batch: best later run_all on the same "
+          "executor; start-up = enter + first batch - warm batch; ms/run = warm batch / runs.")
+    print()
+    print(f"Speed-up from 1 to 2 workers (target >= {TARGET_SPEEDUP}x):")
+    print_speedups(variants)
+    print()
+    by = {(v.scheduler, v.workers): v for v in variants}
+    for w in (1, 2):
+        pool, dk = by[(None, w)], by[("local", w)]
+        print(f"Dask overhead vs local pool at {w} worker{'s' if w > 1 else ''}: "
+              f"{dk.ms_per_run - pool.ms_per_run:+.2f} ms/run warm "
+              f"({dk.ms_per_run:.2f} vs {pool.ms_per_run:.2f} ms/run, "
+              f"{(dk.ms_per_run / pool.ms_per_run - 1) * 100:+.0f} %); start-up "
+              f"{dk.startup_s:.2f} s vs {pool.startup_s:.2f} s")
+    for w in (1, 2):
+        dk = by[("local", w)]
+        print(f"Dask cluster at {w} worker{'s' if w > 1 else ''}: LocalCluster + Client start "
+              f"{dk.enter_s:.2f} s, workers' first tasks (import, library load) "
+              f"{dk.cold_s - dk.best_warm_s:.2f} s, close {dk.close_s:.2f} s")
+    print()
+    first = variants[0]
+    same = all(v.parquet == first.parquet for v in variants)
+    rows_same = all(v.rows == first.rows for v in variants)
+    print(f"results.parquet byte-identical across the {len(variants)} variants: "
+          f"{'yes' if same else 'NO'} ({len(first.parquet)} bytes; "
+          + ", ".join(f"{v.name}: {'=' if v.parquet == first.parquet else '!='}"
+                      for v in variants[1:]) + f"); fan-out rows equal: "
+          f"{'yes' if rows_same else 'NO'}")
+    if memory is not None:
+        print()
+        print("Peak memory (run_sweep in a fresh subprocess, local pool, 2 workers, no "
+              "trajectories; ru_maxrss):")
+        print_memory(*memory)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
