@@ -104,6 +104,27 @@ from pneumodel.sweeps.files import load_sweep
 from pneumodel.sweeps.run import run_sweep
 from pneumodel.sweeps.output import read_table
 
+import pneumodel.sweeps.output as output
+import pneumodel.sweeps.run as run
+
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1])  # kB
+
+seen = {}
+check_tasks, write_table = run.check_tasks, output.write_table
+
+def checked(*args, **kwargs):  # the peak so far, once every run is checked and built
+    out = check_tasks(*args, **kwargs)
+    seen["check_hwm_kib"] = status("VmHWM")
+    return out
+
+def writing(*args, **kwargs):  # resident memory while every row is held, before the write
+    seen["rows_rss_kib"] = status("VmRSS")
+    return write_table(*args, **kwargs)
+
+run.check_tasks, output.write_table = checked, writing
 sweep = load_sweep(sys.argv[1])
 start = time.perf_counter()
 paths = run_sweep(sweep, Path(sys.argv[2]), workers=int(sys.argv[3]))
@@ -119,7 +140,7 @@ dicts = tracemalloc.get_traced_memory()[0]
 tracemalloc.stop()
 print(json.dumps({"self_kib": own, "children_kib": children, "rows": len(table),
                   "parquet_bytes": paths["table"].stat().st_size, "frame_bytes": frame,
-                  "dict_bytes": dicts, "wall_s": wall,
+                  "dict_bytes": dicts, "wall_s": wall, **seen,
                   "fanout_s": json.loads(paths["summary"].read_text())["wall_time_s"]}))
 """
 

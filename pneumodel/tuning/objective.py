@@ -178,6 +178,7 @@ class ExactObjective:
 
         #: Parameter overrides of each plant J is taken over (nominal first; robust jobs).
         self.plants: list[dict[str, float]] = job.plants()
+        self._check_plants()
         #: The gains the normalisers come from: the preset's (thesis) or the job's start.
         self.reference_gains = (self.thesis_gains if job.normalise == "thesis"
                                 else self._full(dict(job.start)))
@@ -388,6 +389,20 @@ class ExactObjective:
                 return by_plant, f"{where}: {failure}"
             by_plant[-1][names[name]] = m
         return by_plant, None
+
+    def _check_plants(self) -> None:
+        """Every sampled plant must be a valid plant in every scenario: a bad sample is an
+        input error before any simulation, not a failure later."""
+        from ..simulation.runner import prepare
+
+        for k, plant in enumerate(self.plants[1:], start=1):
+            for sc in self.scenarios.values():
+                try:
+                    prepare(self.job.controller, sc, self.preset, plant,
+                            settings=self.job.simulation_settings())
+                except InputError as exc:
+                    shown = ", ".join(f"{n} = {v:g}" for n, v in plant.items())
+                    raise InputError(f"job.uncertainty, plant {k} ({shown}): {exc}") from None
 
     # -- process pool ------------------------------------------------------------------
 
