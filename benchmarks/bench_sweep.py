@@ -26,6 +26,9 @@ fan-out
     same executor (warm: the per-run cost alone; the best is taken), and closing.
     start-up = enter + (cold - warm): everything the executor pays once.
 
+The 1-minute load average before and after each variant is printed: on a shared machine
+other processes take cores, which shows first in the 2-worker rows.
+
 Then the speed-up from 1 to 2 workers for each executor (end-to-end, fan-out and warm
 per-run; target >= 1.7x, PASS/MISS printed, never asserted), the Dask overhead per run against
 the local pool at equal workers (warm ms/run difference), the cluster start-up, and whether the
@@ -37,7 +40,12 @@ reads ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` (its own peak: the parent ho
 writing the table and drawing the figures) and ``RUSAGE_CHILDREN`` (the largest pool worker;
 Linux: KiB) after run_sweep. The growth of the parent's peak per 1000 extra rows is compared
 with the size of the table itself in memory (the rows as Python dicts, as run_sweep holds them,
-plus the pandas frame read back). Parquet file sizes are printed too.
+plus the pandas frame read back). The parent's peak is set before any run, by
+``check_tasks`` (it builds the casadi graph of the loop from the symbolic model even when the
+library comes from the cache), so its growth says little: the resident memory when
+``write_table`` is called (every row held) and the peak once ``check_tasks`` returns are read
+too (``/proc/self/status`` VmRSS and VmHWM, through wrappers of the two functions set in the
+subprocess). Parquet file sizes are printed too.
 
 It is a script, not a test: nothing is asserted. Run ``python benchmarks/bench_sweep.py``
 (200 runs, memory check 1000 vs 200) or ``--quick`` (40 runs, memory check 200 vs 40).
@@ -170,6 +178,7 @@ class Variant:
     warm_s: list[float] = field(default_factory=list)
     close_s: float = 0.0
     rows: list = field(default_factory=list)
+    load: tuple[float, float] = (0.0, 0.0)
 
     @property
     def name(self) -> str:
@@ -236,13 +245,14 @@ def measure_memory(sweep_path: Path, out: Path, workers: int) -> dict:
 def print_variants(variants: Sequence[Variant]) -> None:
     table = [["executor", "end-to-end [s]", "runs/s", "of which fan-out [s]", "fan-out [s]",
               "runs/s", "enter [s]", "first batch [s]", "warm batch [s]", "close [s]",
-              "start-up [s]", "warm runs/s", "ms/run"]]
+              "start-up [s]", "warm runs/s", "ms/run", "load 1 min"]]
     for v in variants:
         table.append([
             v.name, f"{v.end_to_end_s:.2f}", f"{v.runs / v.end_to_end_s:.1f}",
             f"{v.inner_fanout_s:.2f}", f"{v.fanout_s:.2f}", f"{v.runs / v.fanout_s:.1f}",
             f"{v.enter_s:.2f}", f"{v.cold_s:.2f}", f"{v.best_warm_s:.2f}", f"{v.close_s:.2f}",
-            f"{v.startup_s:.2f}", f"{v.runs / v.best_warm_s:.1f}", f"{v.ms_per_run:.1f}"])
+            f"{v.startup_s:.2f}", f"{v.runs / v.best_warm_s:.1f}", f"{v.ms_per_run:.1f}",
+            f"{v.load[0]:.1f} -> {v.load[1]:.1f}"])
     print_table(table)
 
 
@@ -261,32 +271,37 @@ def print_speedups(variants: Sequence[Variant]) -> None:
 
 
 def print_memory(small: dict, large: dict) -> None:
-    table = [["runs", "parent peak [MiB]", "largest worker peak [MiB]", "parquet [kB]",
-              "rows as dicts [MiB]", "pandas frame [MiB]", "run_sweep [s]", "fan-out runs/s"]]
+    table = [["runs", "parent peak [MiB]", "peak after check [MiB]", "RSS, rows held [MiB]",
+              "largest worker peak [MiB]", "parquet [kB]", "rows as dicts [MiB]",
+              "pandas frame [MiB]", "run_sweep [s]", "fan-out runs/s"]]
     for m in (small, large):
         table.append([str(m["rows"]), f"{m['self_kib'] / 1024:.1f}",
+                      f"{m['check_hwm_kib'] / 1024:.1f}", f"{m['rows_rss_kib'] / 1024:.1f}",
                       f"{m['children_kib'] / 1024:.1f}", f"{m['parquet_bytes'] / 1000:.1f}",
                       f"{m['dict_bytes'] / 2**20:.2f}", f"{m['frame_bytes'] / 2**20:.2f}",
                       f"{m['wall_s']:.1f}", f"{m['rows'] / m['fanout_s']:.1f}"])
     print_table(table)
+    print("parent peak: RUSAGE_SELF ru_maxrss after run_sweep; peak after check: VmHWM when "
+          "check_tasks returns (every run checked, the library loaded); RSS, rows held: VmRSS "
+          "when write_table is called; largest worker: RUSAGE_CHILDREN ru_maxrss.")
     extra = large["rows"] - small["rows"]
-    per_k = 1000 / extra
 
-    def growth(key: str, scale: int) -> float:
-        return (large[key] - small[key]) * scale * per_k / 2**20
+    def growth(key: str) -> float:  # MiB per 1000 rows, from KiB
+        return (large[key] - small[key]) / 1024 * 1000 / extra
 
-    parent = growth("self_kib", 1024)
-    worker = growth("children_kib", 1024)
+    parent, held, worker = growth("self_kib"), growth("rows_rss_kib"), growth("children_kib")
     table_mem = (large["dict_bytes"] + large["frame_bytes"]) / large["rows"] * 1000 / 2**20
     print(f"growth per 1000 rows ({small['rows']} -> {large['rows']} runs): parent peak "
-          f"{parent:+.2f} MiB, largest worker peak {worker:+.2f} MiB, parquet "
-          f"{(large['parquet_bytes'] - small['parquet_bytes']) * per_k / 1000:+.1f} kB")
+          f"{parent:+.2f} MiB, RSS with rows held {held:+.2f} MiB, largest worker peak "
+          f"{worker:+.2f} MiB, parquet "
+          f"{(large['parquet_bytes'] - small['parquet_bytes']) * 1000 / extra / 1000:+.1f} kB")
     print(f"the table itself per 1000 rows: {table_mem:.2f} MiB in memory (rows as dicts + "
           f"pandas frame), {large['parquet_bytes'] / large['rows']:.0f} B/row in the Parquet "
           f"file")
-    print(f"parent peak grows no more than ~2x the table per 1000 rows (one copy held, one in "
-          f"write_table/figures; + 2 MiB of RSS noise): {verdict(parent <= 2 * table_mem + 2)}; "
-          f"workers do not grow (< 2 MiB): {verdict(abs(worker) < 2)}")
+    bound = 2 * table_mem + 2
+    print(f"growth per 1000 rows within 2x the table + 2 MiB of RSS noise ({bound:.2f} MiB): "
+          f"parent peak {verdict(parent <= bound)}, RSS with rows held {verdict(held <= bound)}, "
+          f"largest worker {verdict(worker <= bound)}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -324,7 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(line)
     import dask
     import distributed
-    print(f"dask {dask.__version__}, distributed {distributed.__version__}; "
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} at the start; "
+          f"dask {dask.__version__}, distributed {distributed.__version__}; "
           f"PNEUMODEL_CACHE_DIR = {root / 'cache'} (fresh); inputs and outputs in {root}")
     print()
     try:
@@ -352,10 +368,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         variants = []
         for label, scheduler, workers in VARIANTS:
             v = Variant(label, scheduler, workers, len(tasks))
+            load0 = os.getloadavg()[0]
             print(f"{v.name}: run_sweep ...", end="", flush=True)
             measure_end_to_end(v, sweep, root / "out" / f"{scheduler or 'pool'}-{workers}")
             print(f" {v.end_to_end_s:.2f} s; fan-out ...", end="", flush=True)
             measure_fanout(v, tasks, repeats)
+            v.load = (load0, os.getloadavg()[0])
             print(f" {v.fanout_s:.2f} s, warm {', '.join(f'{w:.2f}' for w in v.warm_s)} s",
                   flush=True)
             variants.append(v)
@@ -379,7 +397,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("end-to-end: run_sweep (check, fan-out, parquet, sweep.json, figures), of which "
           "fan-out: its sweep.json wall_time_s; fan-out: open_executor + run_all, timed "
           "alone: enter + first batch + close; warm batch: best later run_all on the same "
-          "executor; start-up = enter + first batch - warm batch; ms/run = warm batch / runs.")
+          "executor; start-up = enter + first batch - warm batch; ms/run = warm batch / runs; "
+          "load 1 min: os.getloadavg() before and after the variant (this benchmark alone "
+          "adds up to ~the workers; more means other processes shared the cores).")
     print()
     print(f"Speed-up from 1 to 2 workers (target >= {TARGET_SPEEDUP}x):")
     print_speedups(variants)
