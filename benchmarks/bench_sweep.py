@@ -56,6 +56,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -363,7 +364,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         sweep = load_sweep(sweep_path)
         tasks = tasks_of(sweep)
-        import pickle
         print(f"{len(tasks)} runs; one pickled task: {len(pickle.dumps(tasks[0]))} bytes")
         variants = []
         for label, scheduler, workers in VARIANTS:
