@@ -165,3 +165,18 @@ def test_an_unreachable_scheduler_is_one_line():
     with pytest.raises(InputError, match="--scheduler tcp://127.0.0.1:9: cannot connect"):
         with open_executor("tcp://127.0.0.1:9", 1):
             pass
+
+
+def test_point_statistics_count_a_point_failed_if_any_scenario_fails():
+    from pneumodel.sweeps.run import point_statistics
+
+    def row(point, scenario, iae, failure=None):
+        return {"gain_set": "g", "controller": "c", "point": point, "scenario": scenario,
+                "iae_position_m_s": iae, "switches_per_second": 10.0 * iae, "failure": failure}
+
+    rows = [row(0, "a", 1.0), row(0, "b", 2.0), row(1, "a", 3.0), row(1, "b", None, "x"),
+            row(2, "a", 5.0), row(2, "b", 6.0)]
+    (stats,) = point_statistics(rows)
+    assert stats["points"] == 3 and stats["failed"] == 1
+    assert stats["failure_rate"] == pytest.approx(1 / 3)
+    assert stats["iae_position_m_s_sum_over_scenarios"]["median"] == pytest.approx(7.0)

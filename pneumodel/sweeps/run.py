@@ -172,6 +172,31 @@ def group_statistics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def point_statistics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (gain set, controller), over the design points (plants): a point fails if any of
+    its scenarios fails; otherwise its IAE and switching are summed over the scenarios. The
+    failure rate and the median and 95th percentile of those sums over the points."""
+    by_point: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_point.setdefault((r["gain_set"], r["controller"], r["point"]), []).append(r)
+    groups: dict[tuple, list[list[dict[str, Any]]]] = {}
+    for (gs, c, _), members in by_point.items():
+        groups.setdefault((gs, c), []).append(members)
+    out = []
+    for (gs, c), points in groups.items():
+        ok = [p for p in points if all(r["failure"] is None for r in p)]
+        entry = {"gain_set": gs, "controller": c, "points": len(points),
+                 "failed": len(points) - len(ok),
+                 "failure_rate": (len(points) - len(ok)) / len(points)}
+        for m in ("iae_position_m_s", "switches_per_second"):
+            sums = np.array([sum(r[m] for r in p) for p in ok], dtype=float)
+            entry[f"{m}_sum_over_scenarios"] = (
+                {"median": float(np.median(sums)), "p95": float(np.percentile(sums, 95))}
+                if sums.size else None)
+        out.append(entry)
+    return out
+
+
 def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
               announce: Callable | None = None, command: str = "pneumodel sweep"
@@ -219,6 +244,7 @@ def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
     failed = sum(1 for r in rows if r["failure"] is not None)
     summary = {
         "groups": group_statistics(rows),
+        "points": point_statistics(rows),
         "name": sweep.name, "source": sweep.source, "command": command, "complete": complete,
         "runs": len(tasks), "finished": len(rows), "failed": failed,
         "failure_rate": failed / len(rows) if rows else None,
