@@ -172,7 +172,8 @@ def test_point_statistics_count_a_point_failed_if_any_scenario_fails():
 
     def row(point, scenario, iae, failure=None):
         return {"gain_set": "g", "controller": "c", "point": point, "scenario": scenario,
-                "iae_position_m_s": iae, "switches_per_second": 10.0 * iae, "failure": failure}
+                "iae_position_m_s": iae, "failure": failure,
+                "switches_per_second": None if iae is None else 10.0 * iae}
 
     rows = [row(0, "a", 1.0), row(0, "b", 2.0), row(1, "a", 3.0), row(1, "b", None, "x"),
             row(2, "a", 5.0), row(2, "b", 6.0)]
