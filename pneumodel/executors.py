@@ -95,6 +95,9 @@ def open_executor(scheduler: str | None = None, workers: int | None = None
         return
     distributed = _dask()
     cluster = None
+    # A LocalCluster's nanny writes its workers' environment (MALLOC_TRIM_THRESHOLD_,
+    # OMP_NUM_THREADS=1, PYTHONHASHSEED ...) into this process's os.environ; put it back.
+    environ = dict(os.environ)
     try:
         if scheduler == "local":
             cluster = distributed.LocalCluster(
@@ -115,6 +118,8 @@ def open_executor(scheduler: str | None = None, workers: int | None = None
     finally:
         if cluster is not None:
             cluster.close()
+        os.environ.clear()
+        os.environ.update(environ)
 
 
 def run_all(fn: Callable[[Any], Any], tasks: Sequence[Any], executor: Executor,

@@ -154,9 +154,13 @@ def test_tuning_evaluations_on_a_local_cluster_equal_the_local_pool():
     points = [{"omega_c": w} for w in (2e4, 8e4, 1.5e5)]
     with ExactObjective(job, jobs=1) as serial:
         expected = [e.cost for e in serial.evaluate_many(points)]
+    import os
+
+    before = dict(os.environ)
     with ExactObjective(job, jobs=2, scheduler="local") as dask:
         got = [e.cost for e in dask.evaluate_many(points)]
     assert got == expected and np.all(np.isfinite(expected))
+    assert dict(os.environ) == before  # the cluster's worker environment is not left behind
 
 
 def test_an_unreachable_scheduler_is_one_line():
