@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-#: Window of the thesis's steady-state error (Figure 23) [s].
+#: Window of the thesis's steady-state error (Figure 23) [s]; scenarios set their own.
 SSE_WINDOW: tuple[float, float] = (0.45, 0.6)
 #: Settling band as a fraction of the step size (thesis: 0.0184 s for the nominal impedance).
 SETTLING_BAND = 0.10
@@ -46,7 +46,7 @@ class MetricsAccumulator:
     duration: float
     x0: float
     reference_steps: tuple[tuple[float, float], ...]
-    error_window: tuple[float, float] = (0.45, 0.6)
+    error_window: tuple[float, float] = SSE_WINDOW
     record_names: tuple[str, ...] = ("x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1",
                                      "u2", "mode1", "mode2")
     _iae: float = 0.0

@@ -18,7 +18,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .components.registry import controllers, drivers, get_controller, get_driver
+from .components.registry import (
+    DEFAULT_DRIVER,
+    controllers,
+    drivers,
+    get_controller,
+    get_driver,
+)
 from .validation import NONNEGATIVE, POSITIVE, Bound, InputError, as_number, check_in
 
 __all__ = [
@@ -43,7 +49,7 @@ def controller_names() -> tuple[str, ...]:
     return tuple(controllers())
 
 
-def gain_specs(controller: str, driver: str = "relay") -> dict[str, Any]:
+def gain_specs(controller: str, driver: str = DEFAULT_DRIVER) -> dict[str, Any]:
     """Parameter name -> declared :class:`~pneumodel.components.Parameter` of ``controller``
     and ``driver`` (the names ``--gain`` accepts)."""
     out = {p.name: p for p in get_controller(controller).parameters}
@@ -116,7 +122,7 @@ class SimulationSettings:
     eso_input: str = field(default="commanded", metadata={"choices": ESO_INPUTS})
     impedance_form: str = field(default="printed", metadata={"choices": IMPEDANCE_FORMS})
     pressure_split: str = field(default="independent", metadata={"choices": PRESSURE_SPLITS})
-    driver: str = field(default="relay", metadata={"doc": "valve driver (a component)"})
+    driver: str = field(default=DEFAULT_DRIVER, metadata={"doc": "valve driver (a component)"})
 
 
 class _GainTables(Mapping):

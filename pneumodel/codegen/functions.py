@@ -28,6 +28,7 @@ from functools import cache
 import casadi as ca
 import sympy as sp
 
+from ..components.registry import DEFAULT_DRIVER
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
 from ..symbolic.layout import Layout, layout_of
@@ -55,12 +56,12 @@ class ModelOptions:
     eso_input: str = "commanded"
     impedance_form: str = "printed"
     substeps: int = 4
-    driver: str = "relay"
+    driver: str = DEFAULT_DRIVER
     pressure_split: str = "independent"
 
     def tag(self) -> str:
         # Non-default choices only: the thesis loops keep their tags (and model hashes).
-        drv = "" if self.driver == "relay" else f"-{self.driver}"
+        drv = "" if self.driver == DEFAULT_DRIVER else f"-{self.driver}"
         split = "" if self.pressure_split == "independent" else f"-split_{self.pressure_split}"
         return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}{split}"
                 f"-n{self.substeps}")
@@ -220,11 +221,18 @@ def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     return ca.Function(name, [X0, W, p], [Xs[:, -1], R], ["X0", "W", "p"], ["X_end", "R"])
 
 
+#: Layout of :func:`delivered_flow_function`'s arguments (part of its cache key).
+FLOW_LAYOUT = "modes, p: 1 x 2n, chamber 1's n samples then chamber 2's"
+
+
 @cache
 def delivered_flow_function(n: int) -> ca.Function:
-    """Valve flows into both chambers at the recorded samples: ``(modes[2 x n], p[2 x n],
-    p_plant[N_PLANT]) -> q[2 x n]`` [kg/s], the orifice law (22)-(25) of the plant at each
-    sample's measured pressure with its held valve modes (for the delivered-flow effort)."""
+    """Valve flows into both chambers at the recorded samples: ``(modes[1 x 2n], p[1 x 2n],
+    p_plant[N_PLANT]) -> q[1 x 2n]`` [kg/s], the orifice law (22)-(25) of the plant at each
+    sample's measured pressure with its held valve modes (for the delivered-flow effort).
+
+    Chamber 1's n samples come first, then chamber 2's: two adjacent rows of a C-ordered
+    record are then passed without a copy."""
     mode, p, pp = ca.SX.sym("mode"), ca.SX.sym("p"), ca.SX.sym("p_plant", N_PLANT)
     mapping = {sym: pp[i] for i, sym in enumerate(S.PLANT_VECTOR)}
     mapping.update({S.mode1: mode, S.p1: p})
@@ -232,17 +240,17 @@ def delivered_flow_function(n: int) -> ca.Function:
     q = program_to_casadi(prog, [chamber_flow(S.mode1, S.p1, prog, "1")], mapping)[0]
     one = ca.Function("valve_flow", [mode, p, pp], [q])
     many = one.map(2 * n)
-    M, Pm, Pp = ca.MX.sym("modes", 2, n), ca.MX.sym("p", 2, n), ca.MX.sym("p_plant", N_PLANT)
-    flows = many(ca.reshape(M, 1, 2 * n), ca.reshape(Pm, 1, 2 * n), ca.repmat(Pp, 1, 2 * n))
-    return ca.Function(f"pneumodel_valve_flow_{n}", [M, Pm, Pp], [ca.reshape(flows, 2, n)],
-                       ["modes", "p", "p_plant"], ["q"])
+    M, Pm, Pp = ca.MX.sym("modes", 1, 2 * n), ca.MX.sym("p", 1, 2 * n), ca.MX.sym("p_plant",
+                                                                                  N_PLANT)
+    return ca.Function(f"pneumodel_valve_flow_{n}", [M, Pm, Pp],
+                       [many(M, Pm, ca.repmat(Pp, 1, 2 * n))], ["modes", "p", "p_plant"], ["q"])
 
 
 def delivered_flow_fingerprint() -> str:
     """Hash of the valve-flow expression and the scheme (cache key of the flow function)."""
     prog = Program()
     q = chamber_flow(S.mode1, S.p1, prog, "1")
-    parts = [SCHEME_VERSION, sp.srepr(q), *prog.to_strings(),
+    parts = [SCHEME_VERSION, FLOW_LAYOUT, sp.srepr(q), *prog.to_strings(),
              *(f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items())]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 

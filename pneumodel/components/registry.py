@@ -32,10 +32,12 @@ from .declare import NAMED_CHAMBER_VALUES, Controller, Driver
 
 __all__ = [
     "PluginError", "ENTRY_POINT_GROUP", "controllers", "drivers", "get_controller", "get_driver",
-    "load_plugin", "load_plugins", "plugin_paths", "register", "isolated",
+    "load_plugin", "load_plugins", "plugin_paths", "register", "isolated", "DEFAULT_DRIVER",
 ]
 
 ENTRY_POINT_GROUP = "pneumodel.components"
+#: The valve driver a loop uses unless a preset or option names another (the thesis's relay).
+DEFAULT_DRIVER = "relay"
 
 
 class PluginError(InputError):

@@ -18,6 +18,7 @@ from .thesis import (
     THESIS_SSE_M,
     Claim,
     target_settling_times,
+    what_the_gains_do,
 )
 
 #: Figure keys in report order with their captions (keys as written by thesis_figures).
@@ -164,7 +165,7 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         f"| varied (M~ 0.02 kg, B~ 1120 N s/m, K~ 6.3125e4 N/m) | {varied:.4f} s | "
         f"{THESIS_SETTLING_S['impedance-variation']} s |",
         "",
-        *_what_the_gains_do(runs),
+        *what_the_gains_do(runs),
         "## Why the thesis's switch counts cannot be matched in value",
         "",
         "With valves that follow the sign of u, every controller ends in a relay limit cycle: "
@@ -192,30 +193,6 @@ def render_report(runs: list[RunSummary], sweep: list[SweepPoint], claims: list[
         if key in figures:
             lines += [f"**{caption}**", "", f"![{key}]({_rel(figures[key], out_dir)})", ""]
     return "\n".join(lines) + "\n"
-
-
-def _what_the_gains_do(runs: list[RunSummary]) -> list[str]:
-    """Two facts of Table II's gains that the comparison of the three controllers rests on."""
-    th = {(r.controller, r.scenario): r for r in runs if r.gain_set == "thesis" and not r.failure}
-    if ("eso-smc", "free") not in th or ("smc", "free") not in th:
-        return []
-    g = th[("eso-smc", "free")].gains
-    switching = g["eta"] / g["b_hat"]
-    phi = th[("smc", "free")].gains["phi"]
-    worst = max(max(r.metrics["max_pressure_error_pa"]) for (c, _), r in th.items()
-                if c == "smc")
-    return [
-        "## What Table II's gains make of the controllers", "",
-        f"- **ESO-SMC is ADRC here.** Its switching term η/b̂ = {g['eta']:g} / {g['b_hat']:g} = "
-        f"{switching:.1e} kg/s is 14 orders of magnitude below u, so (102) is ADRC's law (38) "
-        f"with ω_c = P_ESMC = {g['p_esmc']:g} 1/s, ω_o = {g['omega_o']:g} rad/s and "
-        f"b̂ = {g['b_hat']:g} Pa/kg; trajectories and valve counts are bit-identical, u differs "
-        "by that term only (tested). The claims that "
-        "compare ESO-SMC with ADRC compare two ADRC tunings.",
-        f"- **SMC never leaves its boundary layer.** Φ = {phi:g} Pa, while the largest "
-        f"|P_i − P_iD| in any SMC run is {worst:.3g} Pa: sat(s/Φ) = s/Φ throughout, so SMC acts "
-        "as a proportional pressure law ((F + η)/Φ ≈ 1.4e5 1/s) plus its model term f̂.", "",
-    ]
 
 
 def _overview_section(figures: dict[str, Path], out_dir: Path) -> list[str]:

@@ -70,9 +70,7 @@ class SimulationResult:
 
 
 def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float) -> None:
-    # Rows 0..3 of every record are x, v, p1, p2 (Layout.record_names).
-    _IDX = {"x": 0, "v": 1, "p1": 2, "p2": 3}
-    x, v, p1, p2 = (records[_IDX[n]] for n in ("x", "v", "p1", "p2"))
+    x, v, p1, p2 = records[:4]  # rows 0..3 of every record (Layout.record_names)
     # A few reductions decide the normal case; the masks below only run to locate a failure.
     if (np.isfinite(records).all() and x.min() >= 0 and x.max() <= stroke
             and min(p1.min(), p2.min()) > 0 and max(p1.max(), p2.max()) <= p_max):
@@ -89,7 +87,7 @@ def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: 
             first = (int(idx[0]), why)
     if first is not None:
         i, why = first
-        state = {n: float(records[_IDX[n], i]) for n in ("x", "v", "p1", "p2")}
+        state = {n: float(records[j, i]) for j, n in enumerate(("x", "v", "p1", "p2"))}
         raise SimulationFailure((k0 + i) * ts, state, why)
 
 
@@ -122,6 +120,23 @@ def build_loop(options: ModelOptions, compiled: bool = True,
     return _built(f"loop {options!r} {compiled}", lambda: build(
         chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled,
         announce=announce))
+
+
+def _delivered(flows, R: np.ndarray, idx: dict[str, int], n_valid: int,
+               plant: np.ndarray) -> np.ndarray:
+    """Valve flows [kg/s] of both chambers at each sample of a chunk (1 x 2 n_valid).
+
+    (mode1, mode2) and (p1, p2) are adjacent rows of the C-ordered record, so a whole chunk
+    goes to the compiled flow function without a copy; only a last, partial chunk is padded.
+    """
+    rows_m, rows_p = slice(idx["mode1"], idx["mode1"] + 2), slice(idx["p1"], idx["p1"] + 2)
+    if n_valid == CHUNK:
+        (q,) = flows(R[rows_m].reshape(1, -1), R[rows_p].reshape(1, -1), plant)
+        return q
+    pad = ((0, 0), (0, CHUNK - n_valid))
+    (q,) = flows(np.pad(R[rows_m], pad).reshape(1, -1),
+                 np.pad(R[rows_p], pad, constant_values=1e5).reshape(1, -1), plant)
+    return q.reshape(2, CHUNK)[:, :n_valid]
 
 
 def _caller(built: BuildResult):
@@ -236,11 +251,7 @@ def simulate(
         _check_chunk(R, k0, ts, stroke, p_max)
         # The flow the valves deliver at each sample's measured pressure (the same law as the
         # plant): the effort a valve can actually spend, beside the commanded u.
-        pad = CHUNK - n_valid  # the flow function takes whole chunks
-        modes = np.pad(R[[idx["mode1"], idx["mode2"]]], ((0, 0), (0, pad)))
-        pressures = np.pad(R[[idx["p1"], idx["p2"]]], ((0, 0), (0, pad)), constant_values=1e5)
-        (delivered,) = flows(modes, pressures, p[:N_PLANT])
-        acc.update(k0, R, np.asarray(delivered)[:, :n_valid])
+        acc.update(k0, R, _delivered(flows, R, idx, n_valid, p[:N_PLANT]))
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
         if window is not None:

@@ -19,7 +19,7 @@ from types import SimpleNamespace
 import sympy as sp
 
 from ..components.declare import Controller, Driver, Parameter
-from ..components.registry import get_controller, get_driver
+from ..components.registry import DEFAULT_DRIVER, get_controller, get_driver
 from ..validation import InputError
 from . import symbols as S
 
@@ -163,7 +163,7 @@ class Layout:
         return [f"{c.kind}={c.name}" for c in (self.controller, self.driver)]
 
 
-def layout_of(controller: str, driver: str = "relay") -> Layout:
+def layout_of(controller: str, driver: str = DEFAULT_DRIVER) -> Layout:
     """The :class:`Layout` of a registered controller and driver (cached per declaration)."""
     return _layout(get_controller(controller), get_driver(driver))
 
@@ -173,7 +173,8 @@ def _layout(controller: Controller, driver: Driver) -> Layout:
     return Layout(controller, driver)
 
 
-def gain_symbols(controller: str, chamber: int = 1, driver: str = "relay") -> SimpleNamespace:
+def gain_symbols(controller: str, chamber: int = 1,
+                 driver: str = DEFAULT_DRIVER) -> SimpleNamespace:
     """The sympy symbols of ``controller``'s (and the driver's) parameters and constants by
     name, for chamber ``chamber`` (derivations and tests write equations with them)."""
     layout = layout_of(controller, driver)

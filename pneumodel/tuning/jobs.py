@@ -126,7 +126,7 @@ class TuningJob:
 
     Attributes
     ----------
-    name : job name. controller : "adrc", "smc" or "eso-smc". seed : integer >= 0.
+    name : job name. controller : a registered controller. seed : integer >= 0.
     sample_time : controller period T_s [s]. horizon : simulated time per scenario [s].
     scenarios : (scenario name, weight > 0) in file order.
     variables : decision variables in file order (this is the order of the decision vector).

@@ -40,6 +40,7 @@ from ..codegen.functions import (
     model_fingerprint,
 )
 from ..codegen.sympy_to_casadi import program_to_casadi, to_casadi
+from ..components.registry import DEFAULT_DRIVER
 from ..parameters import InputError, Preset, gain_specs, load_preset
 from ..simulation.inputs import initial_state, parameter_vector, sample_inputs
 from ..simulation.scenarios import Scenario, get_scenario
@@ -60,7 +61,7 @@ class SurrogateSpec:
     eso_input: str = "commanded"
     impedance_form: str = "printed"
     substeps: int = 2
-    driver: str = "relay"
+    driver: str = DEFAULT_DRIVER
     pressure_split: str = "independent"
 
     def __post_init__(self) -> None:
