@@ -404,7 +404,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             check_controller(c)
     else:
         names = tuple(controllers())
-    scenarios = tuple(get_scenario(s) for s in (args.scenario or tuple(SCENARIOS)))
+    scenarios = tuple(get_scenario(s) for s in (args.scenario or preset.scenarios
+                                                 or tuple(SCENARIOS)))
     for sc in scenarios:
         for note in sc.check(preset.parameters):
             _note(f"scenario {sc.name}: {note}")

@@ -3,10 +3,17 @@
 Integrals are sums over controller samples times T_s: u and the valve states are held over a
 sample (zero-order hold), so for them the sum is exact; for x - x_d it is the rectangle rule
 at the controller rate (T_s = 1 us against millisecond dynamics).
+
+The rig metrics (valve switching rates and shortest on/off times, per-hold steady-state
+error, RMS tracking error, air drawn from the supply) are chunk-boundary exact: their sums are
+exact (:class:`_ExactSum`) and rounded once in :meth:`MetricsAccumulator.result`, so feeding
+the same records in one chunk or in any split gives bit-identical values. The thesis metrics
+keep their original per-chunk float sums, bit for bit.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,6 +22,15 @@ import numpy as np
 SSE_WINDOW: tuple[float, float] = (0.45, 0.6)
 #: Settling band as a fraction of the step size (thesis: 0.0184 s for the nominal impedance).
 SETTLING_BAND = 0.10
+#: Length of the window at the end of each reference hold over which ``sse_per_hold_m`` and
+#: ``max_abs_error_per_hold_m`` are taken [s]: the last 50 ms before the next step (or the end
+#: of the run), shortened to half the hold for holds shorter than 0.1 s, so that the window
+#: stays clear of the transient after the step.
+HOLD_WINDOW = 0.05
+#: Density of air at the ANR standard reference atmosphere [kg/m^3]: 20 C, 100 kPa, 65 %
+#: relative humidity (ISO 8778; the reference conditions of ISO 6358 flow ratings). Normal
+#: litres = 1000 * mass [kg] / RHO_ANR.
+RHO_ANR = 1.185
 
 
 def format_settling(value: float | None) -> str:
@@ -28,6 +44,52 @@ def format_settling(value: float | None) -> str:
 def valve_states(mode1: np.ndarray, mode2: np.ndarray) -> np.ndarray:
     """On/off states of V1 (supply->1), V2 (1->atm), V3 (supply->2), V4 (2->atm): 4 x n bool."""
     return np.vstack([mode1 > 0.5, mode1 < -0.5, mode2 > 0.5, mode2 < -0.5])
+
+
+# Every float64 is M * 2**(e - 53) with an integer |M| < 2**53 and e - 53 >= -1126.
+_SCALE_BITS = 1126
+# At most this many values per bincount: |hi| <= 2**27 per value, so the sums of a batch stay
+# below 2**53 and are exact in float64.
+_BATCH = 1 << 25
+
+
+class _ExactSum:
+    """Exact running sum of float64 values (a Python int in units of 2**-1126).
+
+    Vectorised: the values are split into integer mantissas by exponent, the mantissa halves
+    are summed per exponent with ``bincount`` (exact: integers below 2**53), and only the few
+    distinct exponents go through Python ints. The sum does not depend on how the values are
+    split into calls or ordered; :meth:`value` rounds it once (int / int is correctly rounded).
+    Non-finite values are summed apart (as floats) and dominate the value.
+    """
+
+    __slots__ = ("_total", "_special")
+
+    def __init__(self) -> None:
+        self._total = 0
+        self._special = 0.0
+
+    def add(self, values: np.ndarray) -> None:
+        """Add the values (any shape)."""
+        v = np.asarray(values, dtype=float).ravel()
+        finite = np.isfinite(v)
+        if not np.all(finite):
+            self._special += float(np.sum(v[~finite]))
+            v = v[finite]
+        for i in range(0, v.size, _BATCH):
+            f, e = np.frexp(v[i:i + _BATCH])  # v = f 2**e, 0.5 <= |f| < 1 (or 0)
+            m = f * 2.0**53  # integer-valued, exact
+            hi = np.floor(m * 2.0**-26)
+            lo = m - hi * 2.0**26  # 0 <= lo < 2**26
+            idx = e + (_SCALE_BITS - 53)
+            s_hi = np.bincount(idx, weights=hi)
+            s_lo = np.bincount(idx, weights=lo)
+            for k in np.flatnonzero((s_hi != 0) | (s_lo != 0)):
+                self._total += (int(s_hi[k]) << (int(k) + 26)) + (int(s_lo[k]) << int(k))
+
+    def value(self) -> float:
+        """The sum, rounded once to float64."""
+        return self._total / (1 << _SCALE_BITS) + self._special
 
 
 @dataclass
@@ -62,19 +124,75 @@ class MetricsAccumulator:
     _max_wall_force: float = 0.0
     _delivered: float = 0.0
     _max_p_err: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    # Rig metrics. Valve intervals in samples: index of each valve's latest switch (-1: none
+    # yet), shortest completed on/off interval (0: none yet).
+    _last_switch: np.ndarray = field(default_factory=lambda: np.full(4, -1, dtype=np.int64))
+    _min_on: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=np.int64))
+    _min_off: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=np.int64))
+    _sq_track: _ExactSum = field(default_factory=_ExactSum)
+    _supply: _ExactSum = field(default_factory=_ExactSum)
+    _supply_n: int = 0
+    _hold_windows: list = field(default_factory=list)
+    _hold_sum: list = field(default_factory=list)
+    _hold_n: list = field(default_factory=list)
+    _hold_max: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._idx = {n: i for i, n in enumerate(self.record_names)}
         n = len(self.reference_steps)
         self._last_outside = [None] * n
         self._ever_inside = [False] * n
+        self._hold_windows = self._windows_of_holds()
+        self._hold_sum = [_ExactSum() for _ in range(n)]
+        self._hold_n = [0] * n
+        self._hold_max = [0.0] * n
 
-    def update(self, k0: int, records: np.ndarray,
-               delivered: np.ndarray | None = None) -> None:
-        """Add samples k0 .. k0 + records.shape[1] - 1; ``delivered`` (2 x n, kg/s) is the
-        valve flow into each chamber at the sample's measured pressure."""
+    def _first_sample_from(self, time: float) -> int:
+        """The first sample k with k T_s >= time - T_s / 2 (the half-sample tolerance of the
+        other windows: k * T_s may round just below a window edge)."""
+        ts = self.sample_time
+        edge = time - ts / 2
+        k = max(0, math.ceil(edge / ts))
+        while k > 0 and (k - 1) * ts >= edge:
+            k -= 1
+        while k * ts < edge:
+            k += 1
+        return k
+
+    def _windows_of_holds(self) -> list[tuple[int, int] | None]:
+        """Per reference step, the samples [lo, hi) of its end window (see HOLD_WINDOW).
+
+        A hold ends at the next step's start or at the end of the run, whichever is first (a
+        run truncated to a horizon measures the last part it sees); None: nothing of the hold
+        is inside the run."""
+        out: list[tuple[int, int] | None] = []
+        ends = [s for s, _ in self.reference_steps[1:]] + [self.duration]
+        for (start, _), end in zip(self.reference_steps, ends):
+            end = min(end, self.duration)
+            if not end > start:
+                out.append(None)
+                continue
+            lo = self._first_sample_from(end - min(HOLD_WINDOW, 0.5 * (end - start)))
+            hi = self._first_sample_from(end)
+            out.append((lo, hi) if hi > lo else None)
+        return out
+
+    def update(self, k0: int, records: np.ndarray, delivered: np.ndarray | None = None, *,
+               supply_flow: np.ndarray | None = None) -> None:
+        """Add samples k0 .. k0 + records.shape[1] - 1 (chunks in order, without gaps).
+
+        ``delivered`` [kg/s] is the valve flow into each chamber at the sample's measured
+        pressure: 2 x n, or 1 x 2n / 2n with chamber 1's n samples first (the compiled flow
+        function's layout). ``supply_flow`` [kg/s] is the mean flow drawn from the supply over
+        each sample (n values). Without it, the supply draw is taken from ``delivered``: a
+        chamber's flow counts while its supply valve (V1, V3) is open, with its sign, so a
+        back-flow into the supply (chamber above supply pressure) is a negative draw.
+        """
         ts = self.sample_time
         n = records.shape[1]
+        if n == 0:
+            return
+        started = self._n > 0
         t = (k0 + np.arange(n)) * ts
         x, xd = records[self._idx["x"]], records[self._idx["x_d"]]
         err = x - xd
@@ -96,10 +214,25 @@ class MetricsAccumulator:
         valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
         previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
         self._excitations += np.count_nonzero(valves & ~previous, axis=1)
+        switched = valves != previous
+        if not started:
+            switched[:, 0] = False  # the run start is not a switch
+        self._add_intervals(k0, valves, switched)
         self._last_valves = valves[:, -1].copy()
 
         if delivered is not None:
             self._delivered += float(np.sum(np.abs(delivered))) * ts
+        self._sq_track.add(err * err)
+        self._add_supply(n, valves, delivered, supply_flow)
+        for j, window in enumerate(self._hold_windows):
+            if window is None:
+                continue
+            a, b = max(window[0], k0) - k0, min(window[1], k0 + n) - k0
+            if a < b:
+                seg = err[a:b]
+                self._hold_sum[j].add(seg)
+                self._hold_n[j] += b - a
+                self._hold_max[j] = max(self._hold_max[j], float(np.max(np.abs(seg))))
         f_l = records[self._idx["f_l"]]
         self._max_wall_force = max(self._max_wall_force, float(np.max(f_l, initial=0.0)))
 
@@ -119,6 +252,43 @@ class MetricsAccumulator:
             if not np.all(outside):
                 self._ever_inside[j] = True
 
+    def _add_intervals(self, k0: int, valves: np.ndarray, switched: np.ndarray) -> None:
+        """Shortest on/off intervals between two switches, across chunk boundaries."""
+        for j in range(4):
+            cols = np.flatnonzero(switched[j])
+            if cols.size == 0:
+                continue
+            at = k0 + cols  # samples at which valve j switches
+            entered = valves[j, cols]  # the state it switches into
+            if self._last_switch[j] >= 0:  # the interval open since the previous chunk
+                at = np.concatenate(([self._last_switch[j]], at))
+                entered = np.concatenate(([not entered[0]], entered))
+            lengths, held = np.diff(at), entered[:-1]
+            for best, sel in ((self._min_on, held), (self._min_off, ~held)):
+                if np.any(sel):
+                    shortest = int(np.min(lengths[sel]))
+                    best[j] = shortest if best[j] == 0 else min(int(best[j]), shortest)
+            self._last_switch[j] = at[-1]
+
+    def _add_supply(self, n: int, valves: np.ndarray, delivered: np.ndarray | None,
+                    supply_flow: np.ndarray | None) -> None:
+        """Accumulate the flow drawn from the supply (see :meth:`update`)."""
+        if supply_flow is not None:
+            q = np.asarray(supply_flow, dtype=float)
+            if q.shape != (n,):
+                raise ValueError(f"supply_flow has shape {q.shape}; expected ({n},)")
+        elif delivered is not None:
+            d = np.asarray(delivered, dtype=float)
+            if d.size != 2 * n:
+                raise ValueError(f"delivered has shape {d.shape}; expected (2, {n}) or "
+                                 f"(1, {2 * n})")
+            d = d.reshape(2, n)
+            q = np.where(valves[0], d[0], 0.0) + np.where(valves[2], d[1], 0.0)
+        else:
+            return
+        self._supply.add(q)
+        self._supply_n += n
+
     def settling_times(self) -> list[float | None]:
         """Per step: time after the step start at which x enters the +-10 % band for good."""
         out: list[float | None] = []
@@ -134,7 +304,22 @@ class MetricsAccumulator:
         return out
 
     def result(self) -> dict:
-        """The metrics as a JSON-ready dict (SI units)."""
+        """The metrics as a JSON-ready dict (SI units).
+
+        Rig metrics (None where undefined):
+
+        - ``valve_switches_per_second``: off->on transitions of V1..V4 / duration (as in
+          ``valve_excitations``, a valve already on at t = 0 counts once).
+        - ``min_on_time_s``, ``min_off_time_s``: per valve, the shortest interval between two
+          of its switches in which it was on (off), samples x T_s; the run start and end are
+          not switches, so the first and last intervals never count.
+        - ``sse_per_hold_m``, ``max_abs_error_per_hold_m``: per reference step, mean and
+          largest |.| of x - x_d over the end window of its hold (:data:`HOLD_WINDOW`).
+        - ``rms_tracking_error_m``: RMS of x - x_d over the whole run.
+        - ``supply_mass_kg``: air drawn from the supply (see :meth:`update`; None unless every
+          chunk had ``supply_flow`` or ``delivered``); ``air_normal_litres``: the same in
+          normal litres (:data:`RHO_ANR`).
+        """
         exc = [int(e) for e in self._excitations]
         return {
             "sse_position_m": self._sse_sum / self._sse_n if self._sse_n else None,
@@ -148,6 +333,25 @@ class MetricsAccumulator:
             "max_pressure_error_pa": [float(v) for v in self._max_p_err],
             "settling_time_s": self.settling_times(),
             "max_wall_force_n": self._max_wall_force,
+            **self._rig_metrics(exc),
+        }
+
+    def _rig_metrics(self, exc: list[int]) -> dict:
+        """The rig metrics of :meth:`result`."""
+        ts = self.sample_time
+        supply = self._supply.value() * ts if self._n and self._supply_n == self._n else None
+        return {
+            "valve_switches_per_second": [e / self.duration for e in exc],
+            "min_on_time_s": [float(k * ts) if k else None for k in self._min_on],
+            "min_off_time_s": [float(k * ts) if k else None for k in self._min_off],
+            "sse_per_hold_m": [s.value() / n if n else None
+                               for s, n in zip(self._hold_sum, self._hold_n)],
+            "max_abs_error_per_hold_m": [m if n else None
+                                         for m, n in zip(self._hold_max, self._hold_n)],
+            "rms_tracking_error_m": (math.sqrt(self._sq_track.value() / self._n)
+                                     if self._n else None),
+            "supply_mass_kg": supply,
+            "air_normal_litres": None if supply is None else 1000.0 * supply / RHO_ANR,
         }
 
 

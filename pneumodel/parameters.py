@@ -28,15 +28,25 @@ from .components.registry import (
 from .validation import NONNEGATIVE, POSITIVE, Bound, InputError, as_number, check_in
 
 __all__ = [
-    "InputError", "Bound", "Parameters", "Gains", "SimulationSettings", "Preset",
+    "InputError", "Bound", "Parameters", "BenchParameters", "Gains", "SimulationSettings", "Preset",
     "load_preset", "build_preset", "parse_assignment", "check_controller", "gain_specs",
     "controller_names", "ESO_INPUTS", "IMPEDANCE_FORMS", "PRESSURE_SPLITS", "MAX_SUBSTEPS",
+    "PLANT_MODELS", "INTEGRATORS", "MAX_DELAY_TAPS",
 ]
 
 ESO_INPUTS: tuple[str, ...] = ("commanded", "delivered")
 #: How saturated desired pressures are kept in range (pneumodel.symbolic.impedance).
 PRESSURE_SPLITS: tuple[str, ...] = ("independent", "sum")
 IMPEDANCE_FORMS: tuple[str, ...] = ("printed", "passive")
+#: The plant model: the thesis's (ideal valves and sensors) or the realistic valve bench
+#: (:mod:`pneumodel.symbolic.bench`, parameters in the preset's ``[bench]`` table).
+PLANT_MODELS: tuple[str, ...] = ("thesis", "bench")
+#: Plant integrators: classical RK4 (the thesis preset) or the exponential RK4 of Cox and
+#: Matthews with the stiff diagonal (velocity, pressures) treated exactly
+#: (:mod:`pneumodel.codegen.integrators`).
+INTEGRATORS: tuple[str, ...] = ("rk4", "etdrk4")
+#: Longest command buffer of the bench valves: a dead time of up to MAX_DELAY_TAPS - 1 samples.
+MAX_DELAY_TAPS = 64
 #: Largest number of RK4 plant steps per controller sample (a loop in the generated code).
 MAX_SUBSTEPS = 1_000_000
 
@@ -90,6 +100,38 @@ class Parameters:
         return dataclasses.asdict(self)
 
 
+_UNIT_INTERVAL = Bound(0.0, 1.0, hi_open=True)
+
+
+@dataclass(frozen=True)
+class BenchParameters:
+    """The realistic valve bench (``[bench]`` table; :mod:`pneumodel.symbolic.bench`), SI."""
+
+    dead_time_on: float = _f("s", "valve dead time of an opening command", NONNEGATIVE)
+    dead_time_off: float = _f("s", "valve dead time of a closing command", NONNEGATIVE)
+    stroke_time_open: float = _f("s", "time the valve takes from shut to fully open")
+    stroke_time_close: float = _f("s", "time the valve takes from fully open to shut")
+    sonic_conductance: float = _f("m^3/(s Pa)", "ISO 6358 sonic conductance C of a valve "
+                                  "(1 dm^3/(s bar) = 1e-8 m^3/(s Pa))")
+    critical_ratio: float = _f("-", "ISO 6358 critical pressure ratio b", _UNIT_INTERVAL)
+    subsonic_index: float = _f("-", "ISO 6358 subsonic index m")
+    laminar_ratio: float = _f("-", "pressure ratio above which the flow is laminar (linear)",
+                              Bound(0.0, 1.0, lo_open=True, hi_open=True))
+    position_resolution: float = _f("m", "position sensor quantisation step")
+    pressure_resolution: float = _f("Pa", "pressure sensor quantisation step")
+    pressure_noise: float = _f("Pa", "pressure sensor noise, standard deviation", NONNEGATIVE)
+    pressure_filter_hz: float = _f("Hz", "cut-off of the first-order pressure filter")
+    velocity_filter_hz: float = _f("Hz", "cut-off of the filtered-difference velocity "
+                                   "estimator")
+    f_static: float = _f("N", "static (breakaway) friction F_s", NONNEGATIVE)
+    v_stribeck: float = _f("m/s", "Stribeck velocity v_s")
+    v_friction_smooth: float = _f("m/s", "regularisation velocity of the friction sign")
+    noise_seed: int = _f("-", "seed of the pressure-noise generator", Bound(0, 2**32 - 1))
+
+    def as_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+
 @dataclass(frozen=True)
 class Gains:
     """Gains of one loop: the controller's and the valve driver's parameters (SI).
@@ -123,6 +165,8 @@ class SimulationSettings:
     impedance_form: str = field(default="printed", metadata={"choices": IMPEDANCE_FORMS})
     pressure_split: str = field(default="independent", metadata={"choices": PRESSURE_SPLITS})
     driver: str = field(default=DEFAULT_DRIVER, metadata={"doc": "valve driver (a component)"})
+    plant_model: str = field(default="thesis", metadata={"choices": PLANT_MODELS})
+    integrator: str = field(default="rk4", metadata={"choices": INTEGRATORS})
 
 
 class _GainTables(Mapping):
@@ -165,6 +209,9 @@ class Preset:
     simulation: SimulationSettings
     source: str = "thesis"
     lineage: tuple[str, ...] = ("thesis",)
+    bench: BenchParameters | None = None
+    #: Scenarios that compare and sweep run by default with this preset (empty: the thesis's).
+    scenarios: tuple[str, ...] = ()
 
     def with_overrides(
         self,
@@ -180,10 +227,17 @@ class Preset:
         """
         check_controller(controller)
         p = self.parameters.as_dict()
+        bench = self.bench.as_dict() if self.bench is not None else None
         for name, value in (params or {}).items():
+            if bench is not None and name in bench:
+                bench[name] = value
+                continue
             if name not in p:
+                extra = f", {', '.join(bench)}" if bench is not None else ""
+                hint = (" (a [bench] parameter: use a bench preset)"
+                        if name in BenchParameters.__dataclass_fields__ else "")
                 raise InputError(
-                    f"--param {name}: unknown parameter; allowed: {', '.join(p)}"
+                    f"--param {name}: unknown parameter{hint}; allowed: {', '.join(p)}{extra}"
                 )
             p[name] = value
         s = dataclasses.asdict(self.simulation)
@@ -207,8 +261,11 @@ class Preset:
                         f"{', '.join(specs)}"
                     )
             tables[controller] = {**tables.get(controller, {}), **gains}
-        out = build_preset({"plant_impedance": p, "gains": tables, "simulation": s},
-                           self.source, self.lineage)
+        raw = {"plant_impedance": p, "gains": tables, "simulation": s}
+        if bench is not None:
+            raw["bench"] = bench
+        out = dataclasses.replace(build_preset(raw, self.source, self.lineage),
+                                  scenarios=self.scenarios)
         out.gains[controller]  # validate the overridden gains now
         return out
 
@@ -253,6 +310,33 @@ def _validate_parameters(raw: Mapping[str, Any]) -> Parameters:
     if not p.x_inact < p.stroke:
         raise InputError(f"x_inact = {p.x_inact:g}: allowed range (0, stroke = {p.stroke:g}) m")
     return p
+
+
+def _validate_bench(raw: Mapping[str, Any], plant: Parameters) -> BenchParameters:
+    names = {f.name: f for f in fields(BenchParameters)}
+    missing = [n for n in names if n not in raw]
+    if missing:
+        raise InputError(f"bench: missing {', '.join(missing)}")
+    unknown = [n for n in raw if n not in names]
+    if unknown:
+        raise InputError(f"bench.{unknown[0]}: unknown; allowed: {', '.join(names)}")
+    values: dict[str, Any] = {}
+    for name, f in names.items():
+        v = _number(f"bench.{name}", raw[name])
+        _check(f"bench.{name}", v, f.metadata["bound"], f.metadata["unit"])
+        values[name] = v
+    if values["noise_seed"] != int(values["noise_seed"]):
+        raise InputError(f"bench.noise_seed = {values['noise_seed']:g}: must be an integer in "
+                         f"[0, {2**32 - 1}]")
+    values["noise_seed"] = int(values["noise_seed"])
+    b = BenchParameters(**values)
+    if not b.laminar_ratio > b.critical_ratio:
+        raise InputError(f"bench.laminar_ratio = {b.laminar_ratio:g}: allowed range "
+                         f"(critical_ratio = {b.critical_ratio:g}, 1)")
+    if not b.f_static >= plant.f_coulomb:
+        raise InputError(f"bench.f_static = {b.f_static:g}: allowed range "
+                         f"[f_coulomb = {plant.f_coulomb:g}, inf) N")
+    return b
 
 
 def _validate_gains(controller: str, driver: str, raw: Mapping[str, Any]) -> Gains:
@@ -304,7 +388,7 @@ def _validate_simulation(raw: Mapping[str, Any]) -> SimulationSettings:
         _check("substeps", value, known["substeps"].metadata["bound"], "-")
         sub = int(value)
     settings: dict[str, Any] = {"sample_time": ts, "substeps": sub}
-    for name in ("eso_input", "impedance_form", "pressure_split"):
+    for name in ("eso_input", "impedance_form", "pressure_split", "plant_model", "integrator"):
         value = raw.get(name, known[name].default)
         choices = known[name].metadata["choices"]
         if value not in choices:
@@ -326,6 +410,19 @@ def build_preset(raw: Mapping[str, Any], source: str,
     """
     parameters = _validate_parameters(raw["plant_impedance"])
     simulation = _validate_simulation(raw.get("simulation", {}))
+    bench = _validate_bench(raw["bench"], parameters) if raw.get("bench") else None
+    if simulation.plant_model == "bench":
+        if bench is None:
+            raise InputError("plant_model = bench: the preset has no [bench] table (base it "
+                             "on bench-fast or bench-industrial)")
+        if simulation.eso_input != "commanded":
+            raise InputError(f"eso_input = {simulation.eso_input}: allowed on the bench: "
+                             f"commanded (the delivered flow is the thesis valve's)")
+        taps = delay_taps(bench, simulation.sample_time)
+        if taps > MAX_DELAY_TAPS:
+            raise InputError(f"bench.dead_time_off/on: allowed range [0, "
+                             f"{(MAX_DELAY_TAPS - 1) * simulation.sample_time:g}] s at "
+                             f"sample_time = {simulation.sample_time:g} s")
     tables = {}
     for c, g in raw.get("gains", {}).items():
         if c not in controllers():
@@ -336,10 +433,21 @@ def build_preset(raw: Mapping[str, Any], source: str,
     for c in tables:
         gains[c]  # validate now, not on first use
     return Preset(parameters=parameters, gains=gains, simulation=simulation, source=source,
-                  lineage=lineage)
+                  lineage=lineage, bench=bench)
 
 
-_PRESET_TABLES = ("plant", "impedance", "gains", "simulation")
+def delay_taps(bench: BenchParameters, sample_time: float) -> int:
+    """Length of the valve command buffer for ``bench``'s dead times at ``sample_time``: a
+    dead time d = n T_s + tau reads taps n and n + 1 (the edge), so max(n) + 1 taps are kept
+    besides the current command (as :mod:`pneumodel.symbolic.bench` floors d / T_s)."""
+    import math
+
+    n = max(math.floor(d / sample_time + 1e-9)
+            for d in (bench.dead_time_on, bench.dead_time_off))
+    return n + 1
+
+
+_PRESET_TABLES = ("plant", "impedance", "gains", "simulation", "bench")
 
 
 def _read_layer(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
@@ -364,10 +472,15 @@ def _read_layer(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"--preset {source}: malformed TOML ({exc})") from None
-    unknown = [k for k in doc if k not in (*_PRESET_TABLES, "base", "description")]
+    unknown = [k for k in doc if k not in (*_PRESET_TABLES, "base", "description",
+                                           "scenarios")]
     if unknown:
         raise InputError(f"--preset {source}: unknown key '{unknown[0]}'; allowed: base, "
-                         f"description, {', '.join(f'[{t}]' for t in _PRESET_TABLES)}")
+                         f"description, scenarios, "
+                         f"{', '.join(f'[{t}]' for t in _PRESET_TABLES)}")
+    scen = doc.get("scenarios", [])
+    if not isinstance(scen, list) or not all(isinstance(x, str) for x in scen):
+        raise InputError(f"--preset {source}: scenarios must be a list of scenario names")
     for table in _PRESET_TABLES:
         if table in doc and not isinstance(doc[table], dict):
             raise InputError(f"--preset {source}: '{table}' must be a table [{table}]")
@@ -416,11 +529,16 @@ def load_preset(path: str | Path | None = None) -> Preset:
     if overlap:
         raise InputError(f"{sorted(overlap)[0]}: given in both [plant] and [impedance]")
     lineage = tuple(src for _, src in reversed(layers))
-    return build_preset(
+    scenarios: tuple[str, ...] = ()
+    for doc, _ in reversed(layers):  # the topmost layer that names scenarios wins
+        if "scenarios" in doc:
+            scenarios = tuple(doc["scenarios"])
+    preset = build_preset(
         {"plant_impedance": {**plant, **impedance}, "gains": merged.get("gains", {}),
-         "simulation": merged.get("simulation", {})},
+         "simulation": merged.get("simulation", {}), "bench": merged.get("bench")},
         layers[0][1], lineage,
     )
+    return dataclasses.replace(preset, scenarios=scenarios) if scenarios else preset
 
 
 def parse_assignment(option: str, text: str) -> tuple[str, float | str]:

@@ -34,6 +34,7 @@ from ..symbolic.closed_loop import controller_sample
 from ..symbolic.layout import Layout, layout_of
 from ..symbolic.plant import chamber_flow, end_stop_projection, plant_rhs
 from ..symbolic.program import Program
+from .integrators import etdrk4_step
 from .sympy_to_casadi import program_to_casadi, to_casadi
 
 #: Version of the numeric scheme (integrator, record layout); part of every cache key.
@@ -58,25 +59,41 @@ class ModelOptions:
     substeps: int = 4
     driver: str = DEFAULT_DRIVER
     pressure_split: str = "independent"
+    #: "thesis" or "bench" (pneumodel.symbolic.bench); ``taps``: the bench's command buffer.
+    plant: str = "thesis"
+    taps: int = 0
+    #: "rk4" or "etdrk4" (pneumodel.codegen.integrators).
+    integrator: str = "rk4"
 
     def tag(self) -> str:
         # Non-default choices only: the thesis loops keep their tags (and model hashes).
         drv = "" if self.driver == DEFAULT_DRIVER else f"-{self.driver}"
         split = "" if self.pressure_split == "independent" else f"-split_{self.pressure_split}"
-        return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}{split}"
-                f"-n{self.substeps}")
+        plant = f"-bench_d{self.taps}" if self.plant == "bench" else ""
+        scheme = "" if self.integrator == "rk4" else f"-{self.integrator}"
+        return (f"{self.controller}{drv}-{self.eso_input}-{self.impedance_form}{split}{plant}"
+                f"{scheme}-n{self.substeps}")
 
     @property
     def layout(self) -> Layout:
-        return layout_of(self.controller, self.driver)
+        return layout_of(self.controller, self.driver, self.plant, self.taps)
+
+    @property
+    def n_input(self) -> int:
+        """Rows of the per-sample input (the bench adds the two noise deviates)."""
+        return len(self.layout.sample_input)
 
     @classmethod
-    def from_settings(cls, controller: str, settings, substeps: int | None = None) -> ModelOptions:
+    def from_settings(cls, controller: str, settings, substeps: int | None = None,
+                      taps: int = 0) -> ModelOptions:
         """Options of ``controller`` under simulation ``settings`` (a SimulationSettings);
-        ``substeps`` overrides theirs."""
+        ``substeps`` overrides theirs; ``taps`` is the bench's command buffer length
+        (:func:`pneumodel.parameters.delay_taps`)."""
         n = settings.substeps if substeps is None else substeps
+        bench = settings.plant_model == "bench"
         return cls(controller, settings.eso_input, settings.impedance_form, n, settings.driver,
-                   settings.pressure_split)
+                   settings.pressure_split, settings.plant_model, taps if bench else 0,
+                   settings.integrator)
 
 
 class CasadiSymbols:
@@ -152,26 +169,49 @@ def rk4_substep(s, modes, inp, p, h):
     return end_stop_function()(s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), pp)
 
 
+#: Rows of the thesis plant state integrated exponentially by ``etdrk4`` (v, p1, p2).
+STIFF_ROWS = (1, 2, 3)
+
+
 @cache
-def _substep_loop(substeps: int) -> ca.Function:
-    """``substeps`` RK4 steps as a loop: (s, modes, inp, p_plant, h) -> s after the loop."""
+def _etdrk4_substep_function() -> ca.Function:
+    """One ETDRK4 step of the thesis plant plus the end-stop projection (an SX function)."""
     s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
     inp, p, h = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT), ca.SX.sym("h")
-    one = ca.Function("rk4_substep", [s, modes, inp, p, h],
-                      [ca.cse(rk4_substep(s, modes, inp, p, h))])
-    loop = one.mapaccum("rk4_loop", substeps, [0], [0])
+    f = plant_rhs_function()
+    s_next = etdrk4_step(lambda _t, y: f(y, modes, inp, p), 0, s, h, STIFF_ROWS)
+    return ca.Function("etdrk4_substep", [s, modes, inp, p, h],
+                       [ca.cse(end_stop_function()(s_next, p))])
+
+
+def plant_substep(s, modes, inp, p, h, integrator: str = "rk4"):
+    """One plant step of ``integrator`` ("rk4" or "etdrk4") with the end-stop projection."""
+    if integrator == "rk4":
+        return rk4_substep(s, modes, inp, p, h)
+    return _etdrk4_substep_function()(s, modes, inp, p[0:N_PLANT], h)
+
+
+@cache
+def _substep_loop(substeps: int, integrator: str = "rk4") -> ca.Function:
+    """``substeps`` plant steps as a loop: (s, modes, inp, p_plant, h) -> s after the loop."""
+    s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
+    inp, p, h = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT), ca.SX.sym("h")
+    name = "rk4" if integrator == "rk4" else integrator
+    one = ca.Function(f"{name}_substep", [s, modes, inp, p, h],
+                      [ca.cse(plant_substep(s, modes, inp, p, h, integrator))])
+    loop = one.mapaccum(f"{name}_loop", substeps, [0], [0])
     return loop
 
 
-def integrate_sample(s, modes, inp, p, t_s, substeps: int):
-    """The plant over one sample: ``substeps`` RK4 steps of T_s / substeps (inlined up to
+def integrate_sample(s, modes, inp, p, t_s, substeps: int, integrator: str = "rk4"):
+    """The plant over one sample: ``substeps`` steps of T_s / substeps (inlined up to
     :data:`UNROLL_MAX`, a loop in the generated code beyond)."""
     h = t_s / substeps
     if substeps <= UNROLL_MAX:
         for _ in range(substeps):
-            s = rk4_substep(s, modes, inp, p, h)
+            s = plant_substep(s, modes, inp, p, h, integrator)
         return s
-    loop = _substep_loop(substeps)
+    loop = _substep_loop(substeps, integrator)
     rep = lambda v: ca.repmat(v, 1, substeps)  # noqa: E731 - broadcast the held inputs
     out = loop(s, rep(modes), rep(inp), rep(p[0:N_PLANT]), rep(h))
     return out[:, -1]
@@ -180,6 +220,10 @@ def integrate_sample(s, modes, inp, p, t_s, substeps: int):
 @cache
 def step_function(options: ModelOptions) -> ca.Function:
     """One controller sample followed by ``substeps`` RK4 plant steps over T_s."""
+    if options.plant == "bench":
+        from .bench_loop import bench_step_function
+
+        return bench_step_function(options)
     layout = options.layout
     nx = layout.n_state
     X = ca.SX.sym("X", nx)
@@ -190,7 +234,8 @@ def step_function(options: ModelOptions) -> ca.Function:
     modes = rec_ctrl[5:7]
     t_s = p[layout.parameter_vector.index(S.T_s)]
     if options.substeps <= UNROLL_MAX:
-        s_next = integrate_sample(s, modes, w[_LEAK], p, t_s, options.substeps)
+        s_next = integrate_sample(s, modes, w[_LEAK], p, t_s, options.substeps,
+                                  options.integrator)
         sym_in = [X, w, p]
         X_next, rec = ca.cse([ca.vertcat(s_next, c_next), ca.vertcat(s, w[0], rec_ctrl, c_next)])
         # Inlining the controller and 4 x substeps plant evaluations repeats subexpressions of
@@ -201,7 +246,8 @@ def step_function(options: ModelOptions) -> ca.Function:
     ctrl = ca.Function("ctrl_part", [X, w, p], [c_next, rec_ctrl])
     c_n, r_c = ctrl(Xm, wm, pm)
     s_next = integrate_sample(Xm[0:4], r_c[5:7], wm[_LEAK], pm,
-                              pm[layout.parameter_vector.index(S.T_s)], options.substeps)
+                              pm[layout.parameter_vector.index(S.T_s)], options.substeps,
+                              options.integrator)
     rec = ca.vertcat(Xm[0:4], wm[0], r_c, c_n)
     return ca.Function("step", [Xm, wm, pm], [ca.vertcat(s_next, c_n), rec],
                        ["X", "w", "p"], ["X_next", "rec"])
@@ -214,7 +260,7 @@ def chunk_function(options: ModelOptions, n: int) -> ca.Function:
     step = step_function(options)
     acc = step.mapaccum(f"chunk_{options.tag().replace('-', '_')}_{n}", n, [0], [0])
     X0 = ca.MX.sym("X0", layout.n_state)
-    W = ca.MX.sym("W", N_INPUT, n)
+    W = ca.MX.sym("W", options.n_input, n)
     p = ca.MX.sym("p", layout.n_param)
     Xs, R = acc(X0, W, ca.repmat(p, 1, n))
     name = f"pneumodel_{options.tag().replace('-', '_')}_{n}"
@@ -274,6 +320,12 @@ def model_fingerprint(options: ModelOptions) -> str:
     parts += [sp.srepr(x) for x in (*rhs, *end_stop_projection(S.x, S.v), *e.outputs())]
     parts += [f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items()]
     parts += [f"{k}={sp.srepr(v)}" for k, v in layout.constant_definitions().items()]
+    if options.integrator != "rk4":
+        parts.append(f"integrator {options.integrator}: stiff rows {STIFF_ROWS}")
+    if options.plant == "bench":
+        from .bench_loop import bench_fingerprint_parts
+
+        parts += bench_fingerprint_parts(options)
     parts += [s.name for s in layout.parameter_vector]
     parts += [f"{st.name}:{st.initial}" for st, _, _ in layout.controller_states
               + layout.driver_states]

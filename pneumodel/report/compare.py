@@ -236,15 +236,15 @@ def run_sweep_job(job: Job) -> SweepPoint:
 def _prebuild(jobs: Sequence[Job], announce: Callable | None = None) -> None:
     """Compile every needed loop once in this process, so workers only load from the cache."""
     from ..codegen.functions import ModelOptions
-    from ..simulation.runner import build_loop, prepare
+    from ..simulation.runner import build_loop, chunk_length, prepare
 
     options = set()
     for job in jobs:
-        _, _, opt, _ = prepare(job.controller, job.scenario, job.preset, gains=job.gains,
-                               settings=job.settings)
-        options.add(opt)
-    for opt in sorted(options, key=ModelOptions.tag):
-        build_loop(opt, announce=announce)
+        _, cfg, opt, _ = prepare(job.controller, job.scenario, job.preset, gains=job.gains,
+                                 settings=job.settings)
+        options.add((opt, chunk_length(opt, cfg.simulation.sample_time)))
+    for opt, chunk in sorted(options, key=lambda oc: (oc[0].tag(), oc[1])):
+        build_loop(opt, announce=announce, chunk=chunk)
 
 
 def run_parallel(

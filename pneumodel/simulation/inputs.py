@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from functools import cache
 
 import numpy as np
 import sympy as sp
 
-from ..parameters import Parameters, SimulationSettings
+from ..parameters import BenchParameters, Parameters, SimulationSettings
 from ..symbolic import symbols as S
 from ..symbolic.impedance import desired_pressures_unclamped
 from ..symbolic.layout import Layout
@@ -65,16 +66,43 @@ def run_constants(layout: Layout, slots: Mapping[str, float], sample_time: float
     return {sym.name: float(v) for sym, v in zip(names, vals)}
 
 
+@cache
+def _bench_evaluator():
+    from ..symbolic import bench as BN
+
+    args = [*BN.B.values(), S.PRIMITIVE["temperature"], S.T_s]
+    return sp.lambdify(args, list(BN.BENCH_DERIVED_DEFINITIONS.values()), modules="math")
+
+
+def bench_constants(parameters: Parameters, bench: BenchParameters,
+                    sample_time: float) -> dict[str, float]:
+    """The bench's parameters and per-run constants (ISO flow coefficient, filter gains,
+    dead-time taps and offsets) by symbol name (:data:`pneumodel.symbolic.bench.BENCH_VECTOR`)."""
+    from ..symbolic import bench as BN
+
+    raw = bench.as_dict()
+    args = [raw[n] for n in BN.BENCH_NAMES] + [parameters.temperature, sample_time]
+    values = {n: float(raw[n]) for n in BN.BENCH_NAMES}
+    for sym, v in zip(BN.BENCH_DERIVED_DEFINITIONS, _bench_evaluator()(*args)):
+        values[sym.name] = float(v)
+    return values
+
+
 def parameter_vector(
     layout: Layout, parameters: Parameters, gains: Mapping[str, float | str],
-    settings: SimulationSettings, scenario: Scenario,
+    settings: SimulationSettings, scenario: Scenario, bench: BenchParameters | None = None,
 ) -> np.ndarray:
     """The numeric vector in the order of ``layout.parameter_vector``.
 
-    ``gains`` maps every parameter of the layout's controller and driver to its value.
+    ``gains`` maps every parameter of the layout's controller and driver to its value;
+    ``bench`` is required on the bench layout.
     """
     derived = derived_constants(parameters)
     values = {**parameters.as_dict(), **derived}
+    if layout.bench:
+        if bench is None:
+            raise ValueError("the bench layout needs the preset's bench parameters")
+        values.update(bench_constants(parameters, bench, settings.sample_time))
     values["sample_time"] = settings.sample_time
     values["wall_on"] = 1.0 if scenario.wall_on else 0.0
     slots = slot_values(layout, gains, derived)
@@ -92,9 +120,13 @@ def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     return float(p1d.subs(subs)), float(p2d.subs(subs))
 
 
-def initial_state(layout: Layout, parameters: Parameters, scenario: Scenario) -> np.ndarray:
+def initial_state(layout: Layout, parameters: Parameters, scenario: Scenario,
+                  bench: BenchParameters | None = None) -> np.ndarray:
     """Loop state at t = 0: piston at rest at x0, zero-force pressures, component states at
-    their declared initial values (``"pressure"``: the chamber's initial pressure)."""
+    their declared initial values (``"pressure"``: the chamber's initial pressure).
+
+    On the bench: valves shut with no command pending, quadratures 0, the sensor filters at
+    the initial readings (quantised position, pressures) and zero estimated velocity."""
     p = zero_force_pressures(parameters)
     comp = []
     for st, chamber, _ in layout.controller_states + layout.driver_states:
@@ -102,9 +134,25 @@ def initial_state(layout: Layout, parameters: Parameters, scenario: Scenario) ->
             comp.append(p[chamber - 1] if chamber else p[0])
         else:
             comp.append(float(st.initial))
+    for name, init in layout.plant_initial.items():
+        if init == "position":
+            q = bench.position_resolution
+            comp.append(q * math.floor(scenario.x0 / q + 0.5))
+        elif init in ("pressure1", "pressure2"):
+            comp.append(p[int(init[-1]) - 1])
+        else:
+            comp.append(float(init))
     return np.array([scenario.x0, 0.0, p[0], p[1], *comp])
 
 
 def sample_inputs(scenario: Scenario, t: np.ndarray) -> np.ndarray:
     """Per-sample inputs (x_d, v_d, a_d, leak1, leak2, f_ext) as a 6 x len(t) array."""
     return scenario.sample_inputs(t)
+
+
+def sensor_noise(bench: BenchParameters, n_samples: int) -> np.ndarray:
+    """Standard normal deviates of the two pressure sensors, 2 x n_samples, from
+    ``bench.noise_seed`` (numpy's PCG64): the same seed gives the same noise, so every
+    controller of a comparison sees the same sensor noise."""
+    rng = np.random.default_rng(bench.noise_seed)
+    return rng.standard_normal((2, n_samples))

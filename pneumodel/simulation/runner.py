@@ -22,14 +22,17 @@ from ..codegen.functions import (
 )
 from ..components.registry import plugin_paths
 from ..metrics import MetricsAccumulator, valve_states
-from ..parameters import InputError, Preset, load_preset
-from .inputs import initial_state, parameter_vector, sample_inputs
+from ..parameters import InputError, Preset, delay_taps, load_preset
+from .inputs import initial_state, parameter_vector, sample_inputs, sensor_noise
 from .scenarios import Scenario, get_scenario
 from .stability import choose_substeps
 
 #: Samples per call of the compiled loop: large enough to amortise the call, small enough that
 #: building the mapaccum graph stays cheap (its cost grows with the length).
 CHUNK = 10_000
+#: A shorter chunk for runs shorter than CHUNK samples (a 0.6 s run at 1 kHz is 600
+#: samples): the compiled call always advances a whole chunk.
+SHORT_CHUNK = 100
 #: At most this many rows go to trajectory.csv (the figure uses the same decimation).
 MAX_TRAJECTORY_ROWS = 20_000
 #: Width of the bins over which the fraction of time each valve is open is reported [s].
@@ -111,15 +114,27 @@ def _built(key: str, make: Callable[[], BuildResult]) -> BuildResult:
     return result
 
 
+def chunk_length(options: ModelOptions, sample_time: float) -> int:
+    """Samples per compiled call for runs of ``options`` at ``sample_time`` [s]: on the bench
+    from T_s = 10 us on :data:`SHORT_CHUNK` (a 0.6 s run at 1 kHz is 600 samples; the compiled
+    call always advances a whole chunk), else :data:`CHUNK` (the thesis loops keep it, so
+    their sums are accumulated exactly as before)."""
+    return SHORT_CHUNK if options.plant == "bench" and sample_time >= 1e-5 else CHUNK
+
+
 def build_loop(options: ModelOptions, compiled: bool = True,
-               announce: Callable[[str], None] | None = None) -> BuildResult:
-    """The chunked closed loop of ``options``: compiled (from the cache) or the casadi VM.
+               announce: Callable[[str], None] | None = None,
+               chunk: int = CHUNK) -> BuildResult:
+    """The chunked closed loop of ``options`` (``chunk`` samples per call): compiled (from
+    the cache) or the casadi VM.
 
     ``announce(message)`` is called before a library is compiled (a cache miss). Loaded once
     per process."""
-    return _built(f"loop {options!r} {compiled}", lambda: build(
-        chunk_function(options, CHUNK), model_fingerprint(options), compiled=compiled,
-        announce=announce))
+    # The chunk length enters the library's name, not the model hash.
+    fingerprint = model_fingerprint(options) if chunk == CHUNK else \
+        f"{model_fingerprint(options)}-chunk{chunk}"
+    return _built(f"loop {options!r} {compiled} {chunk}", lambda: build(
+        chunk_function(options, chunk), fingerprint, compiled=compiled, announce=announce))
 
 
 def _delivered(flows, R: np.ndarray, idx: dict[str, int], n_valid: int,
@@ -137,6 +152,15 @@ def _delivered(flows, R: np.ndarray, idx: dict[str, int], n_valid: int,
     (q,) = flows(np.pad(R[rows_m], pad).reshape(1, -1),
                  np.pad(R[rows_p], pad, constant_values=1e5).reshape(1, -1), plant)
     return q.reshape(2, CHUNK)[:, :n_valid]
+
+
+def _bench_flows(R: np.ndarray, idx: dict[str, int], before: tuple[float, float],
+                 ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample mean delivered effort (1 x n, |q1| + |q2| [kg/s]) and supply draw (n,
+    [kg/s]) from the bench's quadrature rows (values after each sample)."""
+    supply = np.diff(R[idx["m_supply"]], prepend=before[0]) / ts
+    effort = np.diff(R[idx["m_effort"]], prepend=before[1]) / ts
+    return effort[None, :], supply
 
 
 def _caller(built: BuildResult):
@@ -174,10 +198,12 @@ def prepare(controller: str, scenario: str | Scenario, preset: Preset | None = N
     if sc.wall_on and not 0.0 < par.x_obj < par.stroke:
         raise InputError(f"x_obj = {par.x_obj:g}: allowed range (0, stroke = {par.stroke:g}) m "
                          f"(the wall of scenario {sc.name})")
-    choice = choose_substeps(par, cfg.simulation)
+    choice = choose_substeps(par, cfg.simulation, cfg.bench)
     if choice.note and (choice.chosen != "given" or refine == 1):
         notes.append(choice.note)
-    options = ModelOptions.from_settings(controller, cfg.simulation, choice.substeps * refine)
+    taps = delay_taps(cfg.bench, cfg.simulation.sample_time) if cfg.bench is not None else 0
+    options = ModelOptions.from_settings(controller, cfg.simulation, choice.substeps * refine,
+                                         taps)
     return sc, cfg, options, notes
 
 
@@ -217,7 +243,8 @@ def simulate(
     sim = cfg.simulation
     layout = options.layout
     fingerprint = model_fingerprint(options)
-    built = build_loop(options, compiled, announce)
+    chunk = chunk_length(options, sim.sample_time)
+    built = build_loop(options, compiled, announce, chunk)
     fn = _caller(built)
     flow_built = _built(f"flows {compiled}", lambda: build(
         delivered_flow_function(CHUNK), delivered_flow_fingerprint(), compiled=compiled,
@@ -226,8 +253,10 @@ def simulate(
 
     ts = sim.sample_time
     n_samples = int(round(sc.duration / ts))
-    p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim, sc)
-    X = initial_state(layout, cfg.parameters, sc)
+    p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim, sc,
+                         cfg.bench)
+    X = initial_state(layout, cfg.parameters, sc, cfg.bench)
+    noise = sensor_noise(cfg.bench, n_samples) if layout.bench else None
     names = layout.record_names
     idx = {n: i for i, n in enumerate(names)}
     acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps,
@@ -241,17 +270,28 @@ def simulate(
     bin_count = np.zeros(n_bins)
     stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
 
+    quad_before = (0.0, 0.0)
     start = time.perf_counter()
-    for k0 in range(0, n_samples, CHUNK):
-        n_valid = min(CHUNK, n_samples - k0)
-        t = (k0 + np.arange(CHUNK)) * ts
-        X_end, R = fn(X, sample_inputs(sc, t), p)
+    for k0 in range(0, n_samples, chunk):
+        n_valid = min(chunk, n_samples - k0)
+        t = (k0 + np.arange(chunk)) * ts
+        W = sample_inputs(sc, t)
+        if noise is not None:
+            W = np.vstack([W, np.pad(noise[:, k0:k0 + n_valid], ((0, 0), (0, chunk - n_valid)))])
+        X_end, R = fn(X, W, p)
         # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
         R = np.ascontiguousarray(R[:, :n_valid])
         _check_chunk(R, k0, ts, stroke, p_max)
-        # The flow the valves deliver at each sample's measured pressure (the same law as the
-        # plant): the effort a valve can actually spend, beside the commanded u.
-        acc.update(k0, R, _delivered(flows, R, idx, n_valid, p[:N_PLANT]))
+        if layout.bench:
+            # The bench integrates the delivered flow and the supply draw with the plant:
+            # their increments per sample are exact means over the sample.
+            delivered, supply = _bench_flows(R, idx, quad_before, ts)
+            quad_before = (float(R[idx["m_supply"], -1]), float(R[idx["m_effort"], -1]))
+            acc.update(k0, R, delivered, supply_flow=supply)
+        else:
+            # The flow the valves deliver at each sample's measured pressure (the same law as
+            # the plant): the effort a valve can actually spend, beside the commanded u.
+            acc.update(k0, R, _delivered(flows, R, idx, n_valid, p[:N_PLANT]))
         first = (-k0) % stride
         kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
         if window is not None:
@@ -266,9 +306,9 @@ def simulate(
             duty[j] += np.bincount(bins, weights=states[j], minlength=n_bins)
         bin_count += np.bincount(bins, minlength=n_bins)
         X = np.asarray(X_end).ravel()
-        if n_valid == CHUNK and not np.all(np.isfinite(X)):
+        if n_valid == chunk and not np.all(np.isfinite(X)):
             state = dict(zip(layout.state_names[:4], map(float, X[:4])))
-            raise SimulationFailure((k0 + CHUNK) * ts, state, "non-finite value")
+            raise SimulationFailure((k0 + chunk) * ts, state, "non-finite value")
         if progress is not None:
             progress(k0 + n_valid, n_samples)
     wall = time.perf_counter() - start

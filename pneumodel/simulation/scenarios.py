@@ -410,8 +410,10 @@ def _parse(text: str, label: str, stem: str, base: Any, source: str) -> Scenario
     return _Parser(label, base).scenario(doc, stem, source)
 
 
-def _builtins() -> dict[str, Scenario]:
+def _builtins(sub: str | None = None) -> dict[str, Scenario]:
     folder = resources.files("pneumodel").joinpath("scenarios")
+    if sub is not None:
+        folder = folder.joinpath(sub)
     found = {}
     for entry in folder.iterdir():
         if entry.name.endswith(".toml"):
@@ -423,12 +425,16 @@ def _builtins() -> dict[str, Scenario]:
 
 #: The built-in scenarios (``pneumodel/scenarios/*.toml``): the thesis's four, then the others.
 SCENARIOS: dict[str, Scenario] = _builtins()
+#: The bench scenarios (``pneumodel/scenarios/bench/*.toml``): found by name, run by default
+#: by the bench presets (their ``scenarios`` key), not by the thesis's compare.
+BENCH_SCENARIOS: dict[str, Scenario] = _builtins("bench")
+_ALL: dict[str, Scenario] = {**SCENARIOS, **BENCH_SCENARIOS}
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A built-in scenario by name, or the scenario of a TOML file (parsed and validated)."""
-    if isinstance(name_or_path, str) and name_or_path in SCENARIOS:
-        return SCENARIOS[name_or_path]
+    if isinstance(name_or_path, str) and name_or_path in _ALL:
+        return _ALL[name_or_path]
     path = Path(name_or_path)
     try:
         text = path.read_text()
@@ -442,9 +448,9 @@ def get_scenario(name: str | Path | Scenario) -> Scenario:
     """``name`` itself if a :class:`Scenario`, a built-in by name, or a ``.toml`` file."""
     if isinstance(name, Scenario):
         return name
-    if isinstance(name, str) and name in SCENARIOS:
-        return SCENARIOS[name]
+    if isinstance(name, str) and name in _ALL:
+        return _ALL[name]
     if str(name).endswith(".toml"):
         return load_scenario(Path(name))
-    raise InputError(f"scenario: '{name}' is unknown; allowed: {', '.join(SCENARIOS)} "
+    raise InputError(f"scenario: '{name}' is unknown; allowed: {', '.join(_ALL)} "
                      "or a .toml file")

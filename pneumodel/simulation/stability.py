@@ -28,10 +28,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..parameters import MAX_SUBSTEPS, InputError, Parameters, SimulationSettings
+from ..parameters import (
+    MAX_SUBSTEPS,
+    BenchParameters,
+    InputError,
+    Parameters,
+    SimulationSettings,
+)
 
 #: RK4's stability limit on the negative real axis (2.785) with a 10 % margin.
 RK4_REAL_AXIS_LIMIT = 2.5
+#: RK4's limit on the imaginary axis (2 sqrt 2 = 2.83) with a 10 % margin: the bound of the
+#: exponential integrator, whose stiff rows are exact but whose oscillatory piston mode
+#: (the air spring, the wall) is advanced as by RK4.
+RK4_IMAGINARY_AXIS_LIMIT = 2.5
 
 
 @dataclass(frozen=True)
@@ -57,10 +67,45 @@ def stiffest_rate(parameters: Parameters) -> float:
     return d["kRT"] / v_min * slope
 
 
-def choose_substeps(parameters: Parameters, settings: SimulationSettings) -> StepChoice:
-    """Substeps of ``settings`` (if given) checked against the bound, or chosen from it."""
-    lam = stiffest_rate(parameters)
-    h_max = RK4_REAL_AXIS_LIMIT / lam
+def bench_stiffest_rate(parameters: Parameters, bench: BenchParameters,
+                        sample_time: float) -> float:
+    """lambda_max [1/s] on the bench: the larger of the pressure rate in the ISO 6358 laminar
+    tail at the smallest chamber volume, and the friction regularisation's velocity rate
+    ((F_s / v_reg + beta) / M, the slope of the smoothed friction at v = 0)."""
+    from .inputs import bench_constants, derived_constants
+
+    d = derived_constants(parameters)
+    b = bench_constants(parameters, bench, sample_time)
+    slope = b["iso_coeff"] * b["psi_lam"] / (1.0 - bench.laminar_ratio)  # kg/(s Pa)
+    v_min = min(d["A1"], d["A2"]) * parameters.x_inact
+    pressure = d["kRT"] / v_min * slope
+    friction = (bench.f_static / bench.v_friction_smooth + parameters.beta) / parameters.mass
+    return max(pressure, friction)
+
+
+def fastest_oscillation(parameters: Parameters) -> float:
+    """omega_max [rad/s]: the piston on its stiffest spring, the air in the smaller dead volume
+    at supply pressure (adiabatic: k P_s A^2 / V, V = A x_inact) or the wall (k_obj)."""
+    from .inputs import derived_constants
+
+    d = derived_constants(parameters)
+    air = parameters.k_gas * parameters.p_supply * max(d["A1"], d["A2"]) / parameters.x_inact
+    return math.sqrt(max(air, parameters.k_obj) / parameters.mass)
+
+
+def choose_substeps(parameters: Parameters, settings: SimulationSettings,
+                    bench: BenchParameters | None = None) -> StepChoice:
+    """Substeps of ``settings`` (if given) checked against the bound, or chosen from it.
+
+    RK4: h <= 2.5 / lambda_max (the stiff pressure rows, see the module docstring).
+    ETDRK4: the stiff rows are exact; h <= 2.5 / omega_max (:func:`fastest_oscillation`)."""
+    if settings.integrator == "etdrk4":
+        lam = fastest_oscillation(parameters)
+        h_max = RK4_IMAGINARY_AXIS_LIMIT / lam
+    else:
+        lam = (bench_stiffest_rate(parameters, bench, settings.sample_time)
+               if settings.plant_model == "bench" else stiffest_rate(parameters))
+        h_max = RK4_REAL_AXIS_LIMIT / lam
     ts = settings.sample_time
     if settings.substeps is None:
         n = max(1, math.ceil(ts / h_max * (1 - 1e-12)))
@@ -69,8 +114,9 @@ def choose_substeps(parameters: Parameters, settings: SimulationSettings) -> Ste
                 f"substeps: the stability bound h <= {h_max:.3g} s needs {n} RK4 steps per "
                 f"T_s = {ts:g} s (at most {MAX_SUBSTEPS}); give --substeps explicitly or a "
                 f"shorter --sample-time")
-        note = (f"substeps = {n} chosen from the stability bound h <= 2.5/lambda_max = "
-                f"{h_max:.3g} s (lambda_max = {lam:.3g} 1/s)")
+        what = "omega_max" if settings.integrator == "etdrk4" else "lambda_max"
+        note = (f"substeps = {n} chosen from the stability bound h <= 2.5/{what} = "
+                f"{h_max:.3g} s ({what} = {lam:.3g} 1/s)")
         return StepChoice(n, ts / n, h_max, lam, "stability bound", note)
     n = settings.substeps
     h = ts / n

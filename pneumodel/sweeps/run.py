@@ -129,21 +129,22 @@ def tasks_of(sweep: Sweep) -> list[PointTask]:
 def check_tasks(tasks: list[PointTask], announce: Callable | None = None) -> list[str]:
     """Validate every run before any work (one line naming the point on a bad value) and
     build each needed library once here, so that workers only load them."""
-    from ..simulation.runner import build_loop, prepare
+    from ..simulation.runner import build_loop, chunk_length, prepare
     from ..validation import InputError
 
     options, notes = {}, set()
     for t in tasks:
         try:
-            _, _, opt, n = prepare(t.controller, t.scenario, t.preset, t.params, t.gains,
-                                   t.settings)
+            _, cfg, opt, n = prepare(t.controller, t.scenario, t.preset, t.params, t.gains,
+                                     t.settings)
         except InputError as exc:
             shown = ", ".join(f"{k} = {v:g}" for k, v in t.inputs.items())
             raise InputError(f"sweep point {t.point} ({shown}): {exc}") from None
-        options[opt.tag()] = opt
+        chunk = chunk_length(opt, cfg.simulation.sample_time)
+        options[(opt.tag(), chunk)] = (opt, chunk)
         notes.update(n)
-    for opt in options.values():
-        build_loop(opt, announce=announce)
+    for opt, chunk in options.values():
+        build_loop(opt, announce=announce, chunk=chunk)
     return sorted(notes)
 
 

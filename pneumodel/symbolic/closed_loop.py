@@ -69,11 +69,24 @@ def controller_sample(
     """
     if eso_input not in ("commanded", "delivered"):
         raise ValueError(f"unknown eso_input {eso_input!r}")
+    if layout.bench and eso_input != "commanded":
+        raise ValueError("the bench supports eso_input 'commanded' only")
     ops = Ops(flavour)
     prog = Program()
-    x, v, p1, p2 = S.PLANT_STATE
-    f_load = prog.let("f_load", load_force(x, S.f_ext))
-    f_d = prog.let("f_d", desired_force(x, v, f_load, S.x_d, S.v_d, S.a_d, impedance_form))
+    friction = None
+    if layout.bench:
+        # On the bench the laws read the sensors (quantised, noisy, filtered; velocity from
+        # an estimator), and the impedance module compensates the bench's friction law at the
+        # estimated velocity. The load cell reads the true load.
+        from .bench import MEASURED, stribeck_friction
+
+        x, v, p1, p2 = MEASURED
+        friction = stribeck_friction
+    else:
+        x, v, p1, p2 = S.PLANT_STATE
+    f_load = prog.let("f_load", load_force(S.x, S.f_ext))
+    f_d = prog.let("f_d", desired_force(x, v, f_load, S.x_d, S.v_d, S.a_d, impedance_form,
+                                        friction))
     p1_d_expr, p2_d_expr = desired_pressures(f_d, pressure_split)
     p1_d, p2_d = prog.let("p1_d", p1_d_expr), prog.let("p2_d", p2_d_expr)
     volumes = chamber_volumes(x)

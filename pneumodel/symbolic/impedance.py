@@ -15,16 +15,19 @@ __all__ = ["desired_force", "desired_pressures_unclamped", "desired_pressures",
 from ..parameters import PRESSURE_SPLITS  # noqa: E402
 
 
-def desired_force(x, v, f_load, x_d, v_d, a_d, form: str = "printed") -> sp.Expr:
+def desired_force(x, v, f_load, x_d, v_d, a_d, form: str = "printed",
+                  friction=None) -> sp.Expr:
     """Desired piston force F_D [N], (28).
 
     ``form="printed"`` uses the target (27) as printed, ``+F_L`` on the right-hand side (the
     thesis preset); ``form="passive"`` uses ``-F_L``, for which F_L cancels when M = M~.
+    ``friction(v)`` is the friction law compensated (default: the thesis's Coulomb term).
     """
+    friction = friction_force if friction is None else friction
     sign = {"printed": 1, "passive": -1}[form]
     m, m_t = P["mass"], P["m_tilde"]
     target = sign * f_load - P["b_tilde"] * (v - v_d) - P["k_tilde"] * (x - x_d)
-    return m / m_t * (target + m_t * a_d) + P["beta"] * v + friction_force(v) + f_load
+    return m / m_t * (target + m_t * a_d) + P["beta"] * v + friction(v) + f_load
 
 
 def desired_pressures_unclamped(f_d) -> tuple[sp.Expr, sp.Expr]:

@@ -53,9 +53,19 @@ class Layout:
     symbol or with a name of the other component.
     """
 
-    def __init__(self, controller: Controller, driver: Driver) -> None:
+    def __init__(self, controller: Controller, driver: Driver, plant: str = "thesis",
+                 taps: int = 0) -> None:
+        if plant not in ("thesis", "bench"):
+            raise ValueError(f"unknown plant model {plant!r}")
         self.controller, self.driver = controller, driver
-        taken = {s.name for s in S.plant_symbols()} | {"mode1_k", "mode2_k"}
+        self.plant, self.taps = plant, taps if plant == "bench" else 0
+        self.plant_states: tuple[sp.Symbol, ...] = ()
+        self.plant_initial: dict[str, str | float] = {}
+        if plant == "bench":
+            self._bench_states()
+        taken = ({s.name for s in S.plant_symbols()} | {"mode1_k", "mode2_k"}
+                 | {s.name for s in self.plant_states} | set(self.bench_record_rows)
+                 | {s.name for s in self.plant_vector})
         slots: list[Slot] = []
         for owner, comp in (("controller", controller), ("driver", driver)):
             for p in comp.parameters:
@@ -91,13 +101,50 @@ class Layout:
                                  f"rename it")
             taken.add(sym.name)
 
+    def _bench_states(self) -> None:
+        # The bench's discrete and quadrature states (pneumodel.symbolic.bench), in this order:
+        # the two quadratures, openings, delayed command levels, the command buffer, sensors.
+        names: list[tuple[str, str | float]] = [("m_supply", 0.0), ("m_effort", 0.0)]
+        names += [(f"a{j}", 0.0) for j in range(1, 5)]
+        names += [(f"y{j}", 0.0) for j in range(1, 5)]
+        names += [(f"cmd{j}_{i}", 0.0) for j in range(1, 5) for i in range(1, self.taps + 1)]
+        names += [("x_m_prev", "position"), ("v_est", 0.0), ("p1_f", "pressure1"),
+                  ("p2_f", "pressure2")]
+        self.plant_states = tuple(sp.Symbol(n, real=True) for n, _ in names)
+        self.plant_initial = dict(names)
+
     # -- vectors ---------------------------------------------------------------------------
+
+    @property
+    def bench(self) -> bool:
+        """Whether this is the realistic valve bench (:mod:`pneumodel.symbolic.bench`)."""
+        return self.plant == "bench"
+
+    @cached_property
+    def plant_vector(self) -> tuple[sp.Symbol, ...]:
+        """The plant part of the parameter vector (the bench's parameters follow the thesis
+        plant's)."""
+        if self.bench:
+            from .bench import BENCH_VECTOR
+
+            return S.PLANT_VECTOR + BENCH_VECTOR
+        return S.PLANT_VECTOR
 
     @cached_property
     def parameter_vector(self) -> tuple[sp.Symbol, ...]:
         """Order of the numeric parameter vector of every generated function of this loop."""
-        return (S.PLANT_VECTOR + tuple(s.symbol for s in self.slots)
+        return (self.plant_vector + tuple(s.symbol for s in self.slots)
                 + tuple(sym for _, _, sym in self.constants))
+
+    @cached_property
+    def sample_input(self) -> tuple[sp.Symbol, ...]:
+        """Per-sample inputs: the scenario's (x_d, v_d, a_d, leak1, leak2, f_ext), and on the
+        bench the two pressure-noise deviates."""
+        if self.bench:
+            from .bench import BENCH_INPUT
+
+            return S.SAMPLE_INPUT + BENCH_INPUT
+        return S.SAMPLE_INPUT
 
     @cached_property
     def component_state(self) -> tuple[sp.Symbol, ...]:
@@ -110,23 +157,37 @@ class Layout:
 
     @property
     def n_state(self) -> int:
-        """Length of the loop state: plant (4) + component states."""
-        return 4 + len(self.component_state)
+        """Length of the loop state: plant (4) + component states + the bench's states."""
+        return 4 + len(self.component_state) + len(self.plant_states)
 
     @cached_property
     def state_names(self) -> tuple[str, ...]:
-        return tuple(s.name for s in S.PLANT_STATE + self.component_state)
+        return tuple(s.name for s in S.PLANT_STATE + self.component_state + self.plant_states)
+
+    @property
+    def bench_record_rows(self) -> tuple[str, ...]:
+        """Record rows the bench adds: openings at the sample start, the measurements the
+        controller read, the quadratures after the sample."""
+        if not self.bench:
+            return ()
+        return ("a1", "a2", "a3", "a4", "x_m", "v_m", "p1_m", "p2_m", "m_supply", "m_effort")
 
     @cached_property
     def record_names(self) -> tuple[str, ...]:
         """Rows of the per-sample record: plant state, reference, impedance module, u, modes,
-        then every component state after the sample."""
+        then every component state after the sample (then :attr:`bench_record_rows`)."""
         return ("x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1", "u2", "mode1",
-                "mode2", *(s.name for s in self.component_state))
+                "mode2", *(s.name for s in self.component_state), *self.bench_record_rows)
 
     def declared_symbols(self) -> set[sp.Symbol]:
         """Every symbol an expression of this loop may contain."""
-        return S.plant_symbols() | set(self.parameter_vector) | set(self.component_state)
+        extra: set[sp.Symbol] = set()
+        if self.bench:
+            from .bench import MEASURED
+
+            extra = set(MEASURED) | set(self.sample_input)
+        return (S.plant_symbols() | set(self.parameter_vector) | set(self.component_state)
+                | extra)
 
     # -- namespaces handed to the laws -------------------------------------------------------
 
@@ -160,17 +221,23 @@ class Layout:
         """What identifies this layout in a model hash."""
         # The name, not the origin: the same plugin file copied elsewhere is the same model
         # (its law's expressions are hashed with the rest of the program).
-        return [f"{c.kind}={c.name}" for c in (self.controller, self.driver)]
+        parts = [f"{c.kind}={c.name}" for c in (self.controller, self.driver)]
+        if self.bench:
+            parts.append(f"plant=bench taps={self.taps}")
+        return parts
 
 
-def layout_of(controller: str, driver: str = DEFAULT_DRIVER) -> Layout:
-    """The :class:`Layout` of a registered controller and driver (cached per declaration)."""
-    return _layout(get_controller(controller), get_driver(driver))
+def layout_of(controller: str, driver: str = DEFAULT_DRIVER, plant: str = "thesis",
+              taps: int = 0) -> Layout:
+    """The :class:`Layout` of a registered controller and driver (cached per declaration) on
+    the ``plant`` model (``taps``: the bench's valve command buffer length)."""
+    return _layout(get_controller(controller), get_driver(driver), plant,
+                   taps if plant == "bench" else 0)
 
 
 @cache
-def _layout(controller: Controller, driver: Driver) -> Layout:
-    return Layout(controller, driver)
+def _layout(controller: Controller, driver: Driver, plant: str, taps: int) -> Layout:
+    return Layout(controller, driver, plant, taps)
 
 
 def gain_symbols(controller: str, chamber: int = 1,

@@ -408,12 +408,12 @@ class ExactObjective:
 
     def _prebuild(self) -> None:
         """Compile the loop once here, so that workers only load it from the cache."""
-        from ..simulation.runner import build_loop, prepare
+        from ..simulation.runner import build_loop, chunk_length, prepare
 
         sc = next(iter(self.scenarios.values()))
-        _, _, options, _ = prepare(self.job.controller, sc, self.preset,
-                                   settings=self.job.simulation_settings())
-        build_loop(options)
+        _, cfg, options, _ = prepare(self.job.controller, sc, self.preset,
+                                     settings=self.job.simulation_settings())
+        build_loop(options, chunk=chunk_length(options, cfg.simulation.sample_time))
 
     def _executor(self) -> Executor:
         """The executor of the evaluations (:mod:`pneumodel.executors`), opened on first use
