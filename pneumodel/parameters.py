@@ -126,6 +126,8 @@ class BenchParameters:
     f_static: float = _f("N", "static (breakaway) friction F_s", NONNEGATIVE)
     v_stribeck: float = _f("m/s", "Stribeck velocity v_s")
     v_friction_smooth: float = _f("m/s", "regularisation velocity of the friction sign")
+    v_compensation: float = _f("m/s", "regularisation velocity of the friction sign in the "
+                               "impedance module's compensation (at the estimated velocity)")
     noise_seed: int = _f("-", "seed of the pressure-noise generator", Bound(0, 2**32 - 1))
 
     def as_dict(self) -> dict[str, float]:

@@ -35,9 +35,10 @@ import sympy as sp
 __all__ = ["rk4_step", "etdrk4_step", "etd_coefficients", "SERIES_RADIUS", "SERIES_TERMS"]
 
 #: |z| below which the coefficient functions are evaluated by their Taylor series.
-SERIES_RADIUS = 0.5
-#: Terms of the Taylor series: the truncation error at |z| = 0.5 is below 1e-17.
-SERIES_TERMS = 16
+SERIES_RADIUS = 0.2
+#: Terms of the Taylor series: the truncation error at |z| = 0.2 is below 1e-17 (and the
+#: closed forms lose at most 24 eps / 0.2^3 = 7e-13 relative just above it).
+SERIES_TERMS = 10
 
 _z = sp.Symbol("z")
 #: The closed forms (Cox and Matthews 2002, (26)): phi_1(z) = (e^z - 1)/z and the three
@@ -50,11 +51,38 @@ CLOSED_FORMS: dict[str, sp.Expr] = {
 }
 
 
+#: Each closed form as (polynomial p(z), power q): f(z) = (p(z) + e^z r(z)) / z^q, with
+#: (p, r) coefficient lists in ascending powers.
+_NUMERATORS: dict[str, tuple[tuple[int, ...], tuple[int, ...], int]] = {
+    "phi1": ((-1,), (1,), 1),
+    "f1": ((-4, -1), (4, -3, 1), 3),
+    "f2": ((2, 1), (-2, 1), 3),
+    "f3": ((-4, -3, -1), (4, -1), 3),
+}
+
+
 @cache
 def _series(name: str) -> tuple[float, ...]:
-    """Taylor coefficients c_0 .. c_{N-1} of the coefficient function ``name`` at z = 0."""
-    poly = sp.series(CLOSED_FORMS[name], _z, 0, SERIES_TERMS).removeO()
-    return tuple(float(poly.coeff(_z, k)) for k in range(SERIES_TERMS))
+    """Taylor coefficients c_0 .. c_{N-1} of the coefficient function ``name`` at z = 0.
+
+    Exact rational arithmetic on the truncated series of e^z (what ``sympy.series`` gives, in
+    microseconds instead of seconds); the numerator's first q coefficients must vanish, which
+    checks the closed form (and :data:`CLOSED_FORMS` is checked against this in the tests)."""
+    from fractions import Fraction
+    from math import factorial
+
+    poly, exp_factor, q = _NUMERATORS[name]
+    n = SERIES_TERMS + q
+    e = [Fraction(1, factorial(k)) for k in range(n)]
+    num = [Fraction(0)] * n
+    for k, c in enumerate(poly):
+        num[k] += c
+    for i, c in enumerate(exp_factor):
+        for k in range(n - i):
+            num[k + i] += c * e[k]
+    if any(num[:q]):
+        raise AssertionError(f"{name}: the numerator does not vanish to order {q}")
+    return tuple(float(c) for c in num[q:q + SERIES_TERMS])
 
 
 def _horner(coeffs: Sequence[float], z):

@@ -42,6 +42,8 @@ class GainSet:
     name: str
     gains: dict[str, dict[str, float | str]]
     source: str
+    #: Simulation settings the gains belong to (a tuning job's valve driver).
+    settings: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -61,6 +63,7 @@ class RunSummary:
     window: dict[str, np.ndarray] = field(repr=False)
     valve_duty: dict[str, np.ndarray] = field(repr=False)
     failure: str | None = None  # set (and metrics empty) when the run failed
+    driver: str = ""
 
 
 @dataclass(frozen=True)
@@ -129,8 +132,10 @@ def load_gain_set(path: str | Path, preset: Preset | None = None) -> GainSet:
     gains = (doc.get("recommended") or doc.get("tuned") or {}).get("gains") or doc.get("gains")
     if not isinstance(gains, dict):
         raise InputError(f"{path}: no 'tuned.gains' or 'gains' object")
-    preset.with_overrides(controller, gains=gains)  # validates names and ranges
-    return GainSet(path.stem, {controller: dict(gains)}, str(path))
+    driver = (doc.get("job") or {}).get("driver") or doc.get("driver")
+    settings = {"driver": driver} if driver and driver != preset.simulation.driver else {}
+    preset.with_overrides(controller, gains=gains, simulation=settings)  # validates the names
+    return GainSet(path.stem, {controller: dict(gains)}, str(path), settings)
 
 
 @dataclass(frozen=True)
@@ -155,7 +160,7 @@ def jobs_for(
     names = tuple(controllers()) if names is None else tuple(names)
     scs = [get_scenario(s) for s in scenarios]
     return [
-        Job(g.name, c, s, g.gains[c], preset=preset)
+        Job(g.name, c, s, g.gains[c], settings=dict(g.settings), preset=preset)
         for g in gain_sets
         for c in names
         if c in g.gains
@@ -178,8 +183,10 @@ def run_job(job: Job) -> RunSummary:
             raise  # the reproduction itself failed: nothing to report
         # A tuned gain set (or a controller beyond the thesis) may fail in a scenario: a row,
         # not an abort.
+        driver = job.settings.get("driver") or (job.preset.simulation.driver if job.preset
+                                                 else "relay")
         return RunSummary(job.gain_set, job.controller, job.scenario.name, dict(job.gains), {},
-                          float("nan"), 0, {}, "", {}, {}, {}, failure=str(exc))
+                          float("nan"), 0, {}, "", {}, {}, {}, failure=str(exc), driver=driver)
     return RunSummary(
         gain_set=job.gain_set,
         controller=job.controller,
@@ -193,6 +200,7 @@ def run_job(job: Job) -> RunSummary:
         trajectory=r.trajectory,
         window=r.window,
         valve_duty=r.valve_duty,
+        driver=r.info["driver"],
     )
 
 

@@ -59,6 +59,9 @@ def write_comparison(
     from ..simulation.scenarios import SCENARIOS
 
     scenarios = tuple(SCENARIOS) if scenarios is None else tuple(scenarios)
+    bench = preset is not None and preset.simulation.plant_model == "bench"
+    if bench:
+        sweep_times = ()  # the thesis's T_s sweep; the bench's T_s is its controller's
     try:
         runs = run_parallel(run_job, jobs_for(gain_sets, scenarios, preset, controllers), jobs,
                             stage("runs"), announce, scheduler)
@@ -75,6 +78,8 @@ def write_comparison(
     )
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {"table": out_dir / "table.csv", "report": out_dir / "report.md"}
+    if bench:
+        return {**paths, **_bench_outputs(runs, out_dir, paths, command, preset)}
     write_table(runs, paths["table"])
     figures = (
         thesis_figures(runs, sweep, out_dir / "figures")
@@ -92,3 +97,29 @@ def write_comparison(
                                  gain_sets[0].source)
     write_report(text, paths["report"])
     return {**paths, **figures}
+
+
+def _bench_outputs(runs, out_dir: Path, paths: dict[str, Path], command: str,
+                   preset) -> dict[str, Path]:
+    """table.csv, report.md and figures of a comparison on a bench preset."""
+    from .bench import (
+        bench_summary_figure,
+        bench_valve_figure,
+        render_bench_report,
+        write_bench_table,
+    )
+
+    write_bench_table(runs, paths["table"])
+    figures: dict[str, Path] = {}
+    summary = bench_summary_figure(runs, out_dir / "figures" / "fig_bench_targets.png")
+    if summary is not None:
+        figures["fig_bench_targets"] = summary
+    for scenario in dict.fromkeys(r.scenario for r in runs):
+        fig = bench_valve_figure(runs, out_dir / "figures" / f"fig_bench_valves_{scenario}.png",
+                                 scenario)
+        if fig is not None:
+            figures[f"fig_bench_valves_{scenario}"] = fig
+    figures.update(overview_figures(runs, out_dir / "figures", runs[0].gain_set))
+    text = render_bench_report(runs, figures, out_dir, command, preset.source)
+    write_report(text, paths["report"])
+    return figures

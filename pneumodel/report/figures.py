@@ -34,7 +34,8 @@ def run_figure(result: SimulationResult, path: Path) -> None:
                                gridspec_kw={"height_ratios": [1.2, 1, 1.2, 1, 1]})
         title = (f"{label(result.controller)} — scenario '{result.scenario.name}' "
                  f"(T_s = {result.preset.simulation.sample_time * 1e6:g} µs, "
-                 f"RK4 × {result.info['substeps']} per sample)")
+                 f"{result.preset.simulation.integrator.upper()} × {result.info['substeps']} "
+                 f"per sample)")
         fig.suptitle(title, fontsize=11)
 
         ax[0].plot(t, tr["x_d"] * 1e3, "k--", lw=1.0, label="reference $x_d$")
@@ -60,20 +61,10 @@ def run_figure(result: SimulationResult, path: Path) -> None:
 
         duty = result.valve_duty
         exc = m["valve_excitations"]
-        # Supply valves up, exhaust valves down: a valve never hides another at 100 %, and
-        # the two chambers differ in colour and line style.
-        names = ("V1 supply→1", "V2 1→atm", "V3 supply→2", "V4 2→atm")
-        styles = ({"color": "C0", "lw": 1.6}, {"color": "C0", "lw": 1.6},
-                  {"color": "C1", "lw": 1.0, "ls": "--"}, {"color": "C1", "lw": 1.0, "ls": "--"})
-        for j in range(4):
-            sign = 1 if j in (0, 2) else -1
-            ax[3].step(duty["t"], sign * duty[f"v{j + 1}"] * 100, where="mid", **styles[j],
-                       label=f"{names[j]}\n({exc[j]} on-switches)")
-        ax[3].axhline(0, color="0.5", lw=0.5)
-        bin_ms = duty.get("bin", DUTY_BIN) * 1e3
-        ax[3].set_ylabel(f"open per {bin_ms:g} ms [%]\nsupply + / exhaust −")
-        ax[3].set_ylim(-103, 103)
-        ax[3].legend(**_OUTSIDE)
+        if "a1" in tr:
+            _valve_openings(ax[3], tr, exc)
+        else:
+            _valve_duty(ax[3], duty, exc)
 
         ax[4].plot(t, tr["u1"], color="C0", lw=0.6, label="$u_1$ (chamber 1)")
         ax[4].plot(t, tr["u2"], color="C1", lw=0.6, label="$u_2$ (chamber 2)")
@@ -93,3 +84,42 @@ def run_figure(result: SimulationResult, path: Path) -> None:
         plt.close(fig)
 
 
+#: Valve names and line styles of the valve panels (supply valves up, exhaust down).
+VALVE_NAMES = ("V1 supply→1", "V2 1→atm", "V3 supply→2", "V4 2→atm")
+_VALVE_STYLES = ({"color": "C0", "lw": 1.6}, {"color": "C0", "lw": 1.6},
+                 {"color": "C1", "lw": 1.0, "ls": "--"}, {"color": "C1", "lw": 1.0, "ls": "--"})
+
+
+def _valve_duty(axis, duty, exc) -> None:
+    """Fraction of each bin a valve is open (ideal valves: open = commanded)."""
+    # Supply valves up, exhaust valves down: a valve never hides another at 100 %, and
+    # the two chambers differ in colour and line style.
+    for j in range(4):
+        sign = 1 if j in (0, 2) else -1
+        axis.step(duty["t"], sign * duty[f"v{j + 1}"] * 100, where="mid", **_VALVE_STYLES[j],
+                  label=f"{VALVE_NAMES[j]}\n({exc[j]} on-switches)")
+    axis.axhline(0, color="0.5", lw=0.5)
+    bin_ms = duty.get("bin", DUTY_BIN) * 1e3
+    axis.set_ylabel(f"open per {bin_ms:g} ms [%]\nsupply + / exhaust −")
+    axis.set_ylim(-103, 103)
+    axis.legend(**_OUTSIDE)
+
+
+def _valve_openings(axis, tr, exc) -> None:
+    """Bench: each valve's command (thin steps) and its actual opening fraction (thick), the
+    supply valves up and the exhaust valves down, so dead time and stroke show directly."""
+    m1, m2 = tr["mode1"], tr["mode2"]
+    commands = ((m1 > 0.5), (m1 < -0.5), (m2 > 0.5), (m2 < -0.5))
+    for j in range(4):
+        sign = 1 if j in (0, 2) else -1
+        style = dict(_VALVE_STYLES[j])
+        color = style.pop("color")
+        axis.step(tr["t"], sign * commands[j] * 100.0, where="post", color=color, lw=0.6,
+                  alpha=0.6, label=f"{VALVE_NAMES[j]} command" if j in (0, 2) else None)
+        axis.plot(tr["t"], sign * tr[f"a{j + 1}"] * 100.0, color=color, lw=1.6,
+                  ls=style.get("ls", "-"), label=f"{VALVE_NAMES[j]} opening\n"
+                  f"({exc[j]} on-switches)")
+    axis.axhline(0, color="0.5", lw=0.5)
+    axis.set_ylabel("valve command / opening [%]\nsupply + / exhaust −")
+    axis.set_ylim(-105, 105)
+    axis.legend(**_OUTSIDE)

@@ -17,9 +17,19 @@ from ..io import atomic_write_text
 from ..simulation.runner import SimulationResult
 
 #: Columns of trajectory.csv in order; the components' states (``NAME_1``, ``NAME_2`` per
-#: chamber, ``driver_NAME``) follow them, as declared.
+#: chamber, ``driver_NAME``) follow them, as declared, then on the bench the valve openings
+#: a1..a4 at each sample, the measurements x_m, v_m, p1_m, p2_m the controller read, and the
+#: cumulative supply mass and delivered-flow effort m_supply, m_effort [kg].
 TRAJECTORY_COLUMNS = ("t", "x", "x_d", "v", "p1", "p2", "p1_d", "p2_d", "f_l", "u1", "u2",
                       "k1", "k2", "k3", "k4")
+
+
+#: How each integrator is described in metrics.json.
+INTEGRATOR_TEXT = {
+    "rk4": "RK4 (classical), zero-order hold on valve modes over each sample",
+    "etdrk4": "ETDRK4 (Cox-Matthews) with the velocity and pressure rows' diagonal "
+              "linearisation exact, zero-order hold on the valve commands",
+}
 
 
 def versions() -> dict[str, str]:
@@ -41,7 +51,8 @@ def metrics_document(result: SimulationResult) -> dict:
         "parameters": cfg.parameters.as_dict(),
         "sample_time_s": sim.sample_time,
         "settings": {
-            "integrator": "RK4 (classical), zero-order hold on valve modes over each sample",
+            "integrator": INTEGRATOR_TEXT[sim.integrator],
+            "plant_model": sim.plant_model,
             "substeps_per_sample": result.info["substeps"],
             "substeps_chosen": result.info.get("substeps_chosen", "given"),
             "refine": result.refine,
@@ -55,6 +66,8 @@ def metrics_document(result: SimulationResult) -> dict:
             "preset_lineage": list(cfg.lineage),
         },
     }
+    if cfg.bench is not None and sim.plant_model == "bench":
+        doc["bench"] = cfg.bench.as_dict()
     doc.update(result.metrics)
     doc["backend"] = result.backend
     doc["model_hash"] = result.model_hash
@@ -73,7 +86,7 @@ def trajectory_table(result: SimulationResult) -> tuple[list[str], np.ndarray]:
             "k1": (m1 > 0.5) * 1.0, "k2": (m1 < -0.5) * 1.0,
             "k3": (m2 > 0.5) * 1.0, "k4": (m2 < -0.5) * 1.0}
     names = list(TRAJECTORY_COLUMNS)
-    for name in result.info.get("component_states", ()):
+    for name in (*result.info.get("component_states", ()), *result.info.get("bench_rows", ())):
         cols[name] = tr[name]
         names.append(name)
     return names, np.column_stack([cols[n] for n in names])

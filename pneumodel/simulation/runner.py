@@ -72,14 +72,23 @@ class SimulationResult:
     info: dict = field(default_factory=dict)
 
 
-def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float) -> None:
+def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float,
+                 names: tuple[str, ...] = ()) -> None:
     x, v, p1, p2 = records[:4]  # rows 0..3 of every record (Layout.record_names)
     # A few reductions decide the normal case; the masks below only run to locate a failure.
     if (np.isfinite(records).all() and x.min() >= 0 and x.max() <= stroke
             and min(p1.min(), p2.min()) > 0 and max(p1.max(), p2.max()) <= p_max):
         return
-    bad = ~np.all(np.isfinite(records), axis=0)
-    reasons = [(bad, "non-finite value")]
+    finite = np.isfinite(records)
+    bad = ~np.all(finite, axis=0)
+    what = "non-finite value"
+    if bad.any() and names:
+        # Name the rows that went non-finite first (a controller's state can diverge while
+        # the plant stays physical).
+        i = int(np.flatnonzero(bad)[0])
+        rows = [names[j] for j in np.flatnonzero(~finite[:, i])]
+        what = f"non-finite {', '.join(rows[:4])}{' ...' if len(rows) > 4 else ''}"
+    reasons = [(bad, what)]
     reasons += [((x < 0) | (x > stroke), "position outside [0, stroke]")]
     reasons += [((p1 <= 0) | (p2 <= 0), "non-positive chamber pressure")]
     reasons += [((p1 > p_max) | (p2 > p_max), "chamber pressure above 100 p_supply")]
@@ -281,7 +290,7 @@ def simulate(
         X_end, R = fn(X, W, p)
         # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
         R = np.ascontiguousarray(R[:, :n_valid])
-        _check_chunk(R, k0, ts, stroke, p_max)
+        _check_chunk(R, k0, ts, stroke, p_max, names)
         if layout.bench:
             # The bench integrates the delivered flow and the supply draw with the plant:
             # their increments per sample are exact means over the sample.
@@ -333,6 +342,7 @@ def simulate(
         info={"build": built.origin, "substeps": options.substeps, "samples": n_samples,
               "pneumodel": __version__, "notes": notes, "driver": options.driver,
               "component_states": tuple(sym.name for sym in layout.component_state),
+              "bench_rows": layout.bench_record_rows,
               "plugins": plugin_paths(),
               "substeps_chosen": "given" if sim.substeps is not None else "stability bound"},
     )

@@ -75,7 +75,7 @@ BENCH_NAMES: tuple[str, ...] = (
     "dead_time_on", "dead_time_off", "stroke_time_open", "stroke_time_close",
     "sonic_conductance", "critical_ratio", "subsonic_index", "laminar_ratio",
     "position_resolution", "pressure_resolution", "pressure_noise", "pressure_filter_hz",
-    "velocity_filter_hz", "f_static", "v_stribeck", "v_friction_smooth",
+    "velocity_filter_hz", "f_static", "v_stribeck", "v_friction_smooth", "v_compensation",
 )
 _NONNEG = {"dead_time_on", "dead_time_off", "pressure_noise", "f_static"}
 B: dict[str, sp.Symbol] = {
@@ -159,13 +159,22 @@ def iso6358_flow(p_a, p_b, prog: Program | None = None, tag: str = ""):
     return direction * iso_coeff * p_up * iso6358_psi(ratio)
 
 
-def stribeck_friction(v):
+def stribeck_friction(v, smoothing=None):
     """Friction force F_f(v) [N] without the viscous part beta v (in the piston equation):
     Coulomb F_c plus the Stribeck excess (F_s - F_c) exp(-(v/v_s)^2), regularised by
-    tanh(v / v_reg) so that it is smooth at v = 0."""
+    tanh(v / v_reg) so that it is smooth at v = 0 (``smoothing``: another v_reg [m/s])."""
     magnitude = P["f_coulomb"] + (B["f_static"] - P["f_coulomb"]) * sp.exp(
         -(v / B["v_stribeck"]) ** 2)
-    return magnitude * sp.tanh(v / B["v_friction_smooth"])
+    v_reg = B["v_friction_smooth"] if smoothing is None else smoothing
+    return magnitude * sp.tanh(v / v_reg)
+
+
+def friction_compensation(v_estimate):
+    """The friction the impedance module compensates [N]: the bench's law at the estimated
+    velocity, with the sign smoothed over ``v_compensation`` (an estimate from 1 um counts
+    at 1 kHz jumps by 1 mm/s: the plant's v_reg = 0.1 mm/s would make the compensation a
+    +-F_s relay on sensor noise)."""
+    return stribeck_friction(v_estimate, B["v_compensation"])
 
 
 def opening_at(t, a0, r0, a1, r1, a2, r2):

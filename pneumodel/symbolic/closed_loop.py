@@ -78,10 +78,10 @@ def controller_sample(
         # On the bench the laws read the sensors (quantised, noisy, filtered; velocity from
         # an estimator), and the impedance module compensates the bench's friction law at the
         # estimated velocity. The load cell reads the true load.
-        from .bench import MEASURED, stribeck_friction
+        from .bench import MEASURED, friction_compensation
 
         x, v, p1, p2 = MEASURED
-        friction = stribeck_friction
+        friction = friction_compensation
     else:
         x, v, p1, p2 = S.PLANT_STATE
     f_load = prog.let("f_load", load_force(S.x, S.f_ext))

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..components.registry import drivers
 from ..parameters import (
     Bound,
     InputError,
@@ -63,7 +64,8 @@ NORMALISERS: tuple[str, ...] = ("thesis", "start", "none")
 #: Metrics of the three terms of J and the unit each is scaled by when normalise = "none".
 SCALE_KEYS: tuple[str, ...] = ("iae_position_m_s", "switches_per_second", "control_effort")
 
-_TOP_KEYS = ("name", "controller", "preset", "seed", "sample_time", "substeps", "horizon",
+_TOP_KEYS = ("name", "controller", "preset", "driver", "seed", "sample_time", "substeps",
+             "horizon",
              "normalise",
              "scenarios", "variables", "start", "fixed", "weights", "scales", "solver",
              "baseline", "uncertainty", "risk", "alpha")
@@ -156,6 +158,8 @@ class TuningJob:
     uncertainty: Uncertainty | None = None
     risk: str = "mean"
     alpha: float = 0.8
+    #: The valve driver (None: the preset's).
+    driver: str | None = None
 
     def plants(self) -> list[dict[str, float]]:
         """Parameter overrides of every plant J is taken over: the nominal plant ({}) first,
@@ -168,6 +172,7 @@ class TuningJob:
         """Settings of every simulation of the job: T_s and, if the job gives them, the RK4
         substeps (else the preset's at its own T_s, or the stability bound's)."""
         return {"sample_time": self.sample_time,
+                **({"driver": self.driver} if self.driver is not None else {}),
                 **({"substeps": self.substeps} if self.substeps is not None else {})}
 
     @property
@@ -200,6 +205,7 @@ class TuningJob:
             "name": self.name,
             "controller": self.controller,
             "preset": self.preset,
+            **({"driver": self.driver} if self.driver is not None else {}),
             "normalise": self.normalise,
             "seed": self.seed,
             "sample_time": self.sample_time,
@@ -379,7 +385,11 @@ def job_from_mapping(
         preset = probe.load_preset()
     except InputError as exc:
         raise InputError(f"job.preset: {exc}") from None
-    driver = preset.simulation.driver
+    driver = doc.get("driver", preset.simulation.driver)
+    if not isinstance(driver, str) or driver not in drivers():
+        raise InputError(f"job.driver: '{driver}' is unknown; allowed: {', '.join(drivers())}")
+    if driver != preset.simulation.driver:  # its parameters start from their declared defaults
+        preset = preset.with_overrides(controller, simulation={"driver": driver})
     normalise = doc.get("normalise", "thesis")
     if normalise not in NORMALISERS:
         raise InputError(f"job.normalise: '{normalise}' is unknown; allowed: "
@@ -448,7 +458,7 @@ def job_from_mapping(
         scenarios=tuple(scenarios), variables=variables, start=start, fixed=fixed,
         weights=weights, solver=solver, baseline=BaselineOptions(method, budget), source=source,
         preset=preset_name, normalise=normalise, scales=scales, substeps=substeps,
-        **_robust(doc),
+        driver=doc.get("driver"), **_robust(doc),
     )
 
 

@@ -133,6 +133,9 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                if job.normalise == "start" else
                " (J in absolute scales)" if job.normalise == "none" else ""))
         try:
+            if options.plant == "bench":
+                _baseline_only(doc, exact, job, progress, log)
+                raise _Done
             if opts.screening:
                 log(f"screening: {opts.screening} Sobol points on exact J, continuations from "
                     f"the best {opts.starts}")
@@ -175,6 +178,8 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
             log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
             doc["recommended"] = _recommended(doc, exact, log)
             doc["complete"] = True
+        except _Done:
+            pass
         except KeyboardInterrupt:
             best = min([exact.thesis, *exact.evaluations], key=lambda e: e.cost)
             doc.setdefault("tuned", _evaluation_doc(best))
@@ -186,6 +191,39 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     path = out_dir / "result.json"
     atomic_write_text(path, json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
     return path
+
+
+class _Done(Exception):
+    """The job finished early (a stage that does not apply was skipped)."""
+
+
+#: Why the bench has no gradient stage (written to result.json and the log).
+NO_BENCH_SURROGATE = (
+    "skipped: the tuning surrogate is the thesis plant smoothed; the bench's valve dead "
+    "time, ramp, sensors and friction have no smooth counterpart, so the bench's gains are "
+    "tuned on the exact model by the baseline alone")
+
+
+def _baseline_only(doc: dict, exact: ExactObjective, job: TuningJob, progress, log) -> None:
+    """Tune with the derivative-free baseline on the exact model (no gradient stage)."""
+    log(f"gradient stage: {NO_BENCH_SURROGATE}")
+    doc["gradient"] = {"skipped": NO_BENCH_SURROGATE}
+    log(f"baseline: Nelder-Mead, budget {job.baseline.max_evaluations} evaluations")
+    base = run_baseline(exact, progress)
+    doc["baseline"] = {"method": job.baseline.method, "gains": base.gains,
+                       "exact_cost": base.exact_cost, "evaluations": base.evaluations,
+                       "wall_time_s": base.wall_time_s, "message": base.message}
+    log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
+    doc["tuned"] = _evaluation_doc(exact.evaluate(base.gains))
+    doc["baseline"]["at_bounds"] = doc["tuned"]["at_bounds"] = _at_bounds(base.gains, exact)
+    for b in doc["baseline"]["at_bounds"]:
+        log(f"warning: the baseline answer's {b['variable']} = {b['value']:g} is on the "
+            f"{b['bound']} bound of the job's box; the optimum may lie outside it")
+    doc["recommended"] = {"source": "baseline", "gains": base.gains,
+                          "exact_cost": base.exact_cost,
+                          "at_bounds": doc["baseline"]["at_bounds"]}
+    log(f"recommended: the baseline answer, exact J {base.exact_cost:.4f}")
+    doc["complete"] = True
 
 
 def _at_bounds(gains: dict, exact: ExactObjective) -> list[dict]:
