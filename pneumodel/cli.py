@@ -23,6 +23,7 @@ from .io import check_output_dir
 from .parameters import (
     ESO_INPUTS,
     IMPEDANCE_FORMS,
+    INTEGRATORS,
     PRESSURE_SPLITS,
     InputError,
     parse_assignment,
@@ -190,6 +191,9 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pressure-split", choices=PRESSURE_SPLITS, default=None,
                    help="saturated desired pressures: clamp each (independent, thesis preset) "
                         "or keep P1D + P2D = P_sum (sum)")
+    s.add_argument("--integrator", choices=INTEGRATORS, default=None,
+                   help="plant integrator: rk4 (thesis preset) or etdrk4 (exponential RK4, "
+                        "stable at every chamber volume; the bench presets')")
     s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                    help="override a gain of the chosen controller or driver (repeatable)")
     s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -301,6 +305,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     settings = {k: v for k, v in (("sample_time", args.sample_time), ("substeps", args.substeps),
                                   ("eso_input", args.eso_input), ("driver", args.driver),
                                   ("pressure_split", args.pressure_split),
+                                  ("integrator", args.integrator),
                                   ("impedance_form", args.impedance_form)) if v is not None}
     preset = load_preset(args.preset)
     # Validate everything (and report choices) before any compilation or simulation.

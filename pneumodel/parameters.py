@@ -252,6 +252,15 @@ class Preset:
             sim["substeps"] = None
         s.update(sim)
         tables = self.gains.tables()
+        if s["driver"] != self.simulation.driver:
+            # Another valve driver: the old driver's parameters leave the gain tables (the
+            # new driver's start from their declared defaults).
+            if s["driver"] not in drivers():
+                raise InputError(f"driver: '{s['driver']}' is unknown; allowed: "
+                                 f"{', '.join(drivers())}")
+            old = set(get_driver(self.simulation.driver).parameter_names)
+            old -= set(get_driver(s["driver"]).parameter_names)
+            tables = {c: {k: v for k, v in t.items() if k not in old} for c, t in tables.items()}
         if gains:
             specs = gain_specs(controller, s["driver"])
             for name in gains:

@@ -387,6 +387,7 @@ def test_get_scenario(tmp_path):
     with pytest.raises(InputError) as e:
         get_scenario("nope")
     assert str(e.value) == ("scenario: 'nope' is unknown; allowed: free, contact, "
-                            "impedance-variation, leak or a .toml file")
+                            "impedance-variation, leak, bench-contact, bench-leak, bench-load, "
+                            "bench-sine, bench-steps or a .toml file")
     with pytest.raises(InputError, match="cannot read"):
         get_scenario(tmp_path / "absent.toml")

@@ -48,14 +48,28 @@ def max_hold_error(metrics: dict) -> float | None:
     return max(values) if values else None
 
 
+def holds_judged(scenario: str) -> bool:
+    """Whether the hold-error target applies to ``scenario``: not where a wall or a load
+    force acts, since the impedance target yields to them by design (a wall holds the piston
+    short of x_d; a load F deflects it by F / K~)."""
+    from ..simulation.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    return sc.wall is None and not sc.loads
+
+
 def meets_targets(run: RunSummary) -> bool:
-    """Whether a run meets every bench target (no failure, switching, hold errors)."""
+    """Whether a run meets every bench target: no failure, every valve's on-switches per
+    second, and (where :func:`holds_judged`) every hold's steady error."""
     if run.failure is not None:
         return False
     m = run.metrics
+    if max(m["valve_switches_per_second"]) > MAX_SWITCHES_PER_VALVE:
+        return False
+    if not holds_judged(run.scenario):
+        return True
     err = max_hold_error(m)
-    return (max(m["valve_switches_per_second"]) <= MAX_SWITCHES_PER_VALVE
-            and err is not None and err <= MAX_HOLD_ERROR_M)
+    return err is None or err <= MAX_HOLD_ERROR_M
 
 
 def _shortest(values) -> float | None:
@@ -119,8 +133,9 @@ def render_bench_report(runs: list[RunSummary], figures: dict[str, Path], out_di
         f"{v['casadi']}, numpy {v['numpy']}.", "",
         f"Targets: every valve ≤ {MAX_SWITCHES_PER_VALVE:g} on-switches per second "
         f"(averaged over the scenario), |steady error| ≤ {MAX_HOLD_ERROR_M * 1e3:g} mm on every "
-        "hold (mean of x − x_d over the last 50 ms of the hold), no failure. A miss is shown, "
-        "not hidden.", "",
+        "hold (mean of x − x_d over the last 50 ms of the hold; not judged where a wall or a "
+        "load acts: the impedance target yields to them by design), no failure. A miss is "
+        "shown, not hidden.", "",
         "| gain set | controller | driver | scenario | steady error per hold [mm] | "
         "settling per step [s] | RMS error [mm] | on-switches/s V1 V2 V3 V4 | "
         "min on / off [ms] | air [NL] | targets |",

@@ -72,12 +72,62 @@ class SimulationResult:
     info: dict = field(default_factory=dict)
 
 
+#: Relative margin of the exhaust-undershoot check (:func:`_exhaust_undershoot`).
+UNDERSHOOT_MARGIN = 1e-3
+
+
+def _exhaust_undershoot(records: np.ndarray, previous: np.ndarray | None,
+                        idx: dict[str, int], p_atm: float, leaking: np.ndarray) -> np.ndarray:
+    """Samples k where a chamber's pressure fell, during sample k - 1, to below
+    p_atm (1 - UNDERSHOOT_MARGIN) while its exhaust valve was open, the chamber was not
+    expanding (its volume rate <= 0 at both ends of the sample) and no leak acted.
+
+    Physically impossible: below p_atm an open exhaust valve lets air in and a non-expanding
+    chamber is not depressurised by its volume, so the pressure rises. An explicit plant step
+    beyond the stability bound of the stiff pressure mode (small volume, valve open, pressure
+    near the port's) overshoots exactly this way (the thesis scheme driven into x = 0: 79 kPa),
+    which no other check can see: the end-stop projection keeps x in [0, stroke] and the
+    pressure stays positive. ``previous`` is the last sample of the previous chunk."""
+    rows = records if previous is None else np.hstack([previous[:, None], records])
+    v = rows[idx["v"]]
+    out = np.zeros(rows.shape[1] - 1, dtype=bool)
+    for chamber, volume_sign, exhaust in ((1, 1.0, "a2"), (2, -1.0, "a4")):
+        p = rows[idx[f"p{chamber}"]]
+        if exhaust in idx:  # the bench: the exhaust valve open at some time of the sample
+            a = rows[idx[exhaust]]
+            open_ = (a[:-1] > 0.0) | (a[1:] > 0.0)
+        else:  # ideal valves: the chamber's mode, held over the sample
+            open_ = rows[idx[f"mode{chamber}"]][:-1] < -0.5
+        not_expanding = (volume_sign * v[:-1] <= 0.0) & (volume_sign * v[1:] <= 0.0)
+        out |= (open_ & not_expanding & (p[1:] < p[:-1])
+                & (p[1:] < p_atm * (1.0 - UNDERSHOOT_MARGIN)))
+    # out[j] judges the sample that ends at rows[:, j + 1]: the chunk's own sample index.
+    flagged = np.zeros(records.shape[1], dtype=bool)
+    if previous is None:
+        flagged[1:] = out
+    else:
+        flagged[:] = out
+    return flagged & ~leaking
+
+
 def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: float,
-                 names: tuple[str, ...] = ()) -> None:
+                 names: tuple[str, ...] = (), p_atm: float | None = None,
+                 leaking: np.ndarray | None = None, previous: np.ndarray | None = None
+                 ) -> None:
+    """Raise :class:`SimulationFailure` at the first sample of the chunk that is non-finite,
+    has a non-positive or runaway (> 100 p_supply) chamber pressure, or (with ``p_atm``)
+    an exhaust undershoot (:func:`_exhaust_undershoot`). The position needs no check: the
+    end-stop projection keeps it in [0, stroke]."""
     x, v, p1, p2 = records[:4]  # rows 0..3 of every record (Layout.record_names)
+    idx = {n: i for i, n in enumerate(names)}
+    if p_atm is not None and names:
+        quiet = np.zeros(records.shape[1], dtype=bool) if leaking is None else leaking
+        rest = _exhaust_undershoot(records, previous, idx, p_atm, quiet)
+    else:
+        rest = np.zeros(records.shape[1], dtype=bool)
     # A few reductions decide the normal case; the masks below only run to locate a failure.
-    if (np.isfinite(records).all() and x.min() >= 0 and x.max() <= stroke
-            and min(p1.min(), p2.min()) > 0 and max(p1.max(), p2.max()) <= p_max):
+    if (np.isfinite(records).all() and min(p1.min(), p2.min()) > 0
+            and max(p1.max(), p2.max()) <= p_max and not rest.any()):
         return
     finite = np.isfinite(records)
     bad = ~np.all(finite, axis=0)
@@ -89,8 +139,10 @@ def _check_chunk(records: np.ndarray, k0: int, ts: float, stroke: float, p_max: 
         rows = [names[j] for j in np.flatnonzero(~finite[:, i])]
         what = f"non-finite {', '.join(rows[:4])}{' ...' if len(rows) > 4 else ''}"
     reasons = [(bad, what)]
-    reasons += [((x < 0) | (x > stroke), "position outside [0, stroke]")]
     reasons += [((p1 <= 0) | (p2 <= 0), "non-positive chamber pressure")]
+    reasons += [(rest, "chamber pressure fell below p_atm with its exhaust valve open and the "
+                       "chamber not expanding: the plant step is beyond the stiff pressure "
+                       "mode's stability bound (refine, or --integrator etdrk4)")]
     reasons += [((p1 > p_max) | (p2 > p_max), "chamber pressure above 100 p_supply")]
     first = None
     for mask, why in reasons:
@@ -280,6 +332,7 @@ def simulate(
     stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
 
     quad_before = (0.0, 0.0)
+    last_sample = None
     start = time.perf_counter()
     for k0 in range(0, n_samples, chunk):
         n_valid = min(chunk, n_samples - k0)
@@ -290,7 +343,10 @@ def simulate(
         X_end, R = fn(X, W, p)
         # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
         R = np.ascontiguousarray(R[:, :n_valid])
-        _check_chunk(R, k0, ts, stroke, p_max, names)
+        leaking = (W[3, :n_valid] != 0.0) | (W[4, :n_valid] != 0.0)
+        _check_chunk(R, k0, ts, stroke, p_max, names, cfg.parameters.p_atm, leaking,
+                     last_sample)
+        last_sample = R[:, -1].copy()
         if layout.bench:
             # The bench integrates the delivered flow and the supply draw with the plant:
             # their increments per sample are exact means over the sample.
