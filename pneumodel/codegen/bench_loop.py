@@ -20,6 +20,8 @@ in w, and the rows of :attr:`Layout.bench_record_rows` at the end of rec.
 
 from __future__ import annotations
 
+import inspect
+import sys
 from functools import cache
 
 import casadi as ca
@@ -91,13 +93,57 @@ def _substep_function(integrator: str) -> ca.Function:
     if integrator == "rk4":
         y_next = rk4_step(rhs, t0, y, h)
     else:
-        y_next = etdrk4_step(rhs, t0, y, h, STIFF_ROWS)
+        # Largest opening of each valve over the step: at its ends or at an event offset
+        # inside it (the ramp is linear between them).
+        opening = opening_function()
+        most = []
+        for j in range(4):
+            pr = prof[6 * j:6 * j + 6]
+            cands = [opening(t0, pr, pp), opening(t0 + h, pr, pp)]
+            for k, tau in ((2, "tau_first"), (4, "tau_second")):
+                tau_v = pp[_VECTOR_INDEX[tau]]
+                inside = ca.logic_and(tau_v > t0, tau_v < t0 + h)
+                cands.append(ca.if_else(inside, pr[k], 0))
+            most.append(ca.mmax(ca.vertcat(*cands)))
+        b1 = stiffness_bound_function(1)(y[0], y[1], most[0], most[1], pp)
+        b2 = stiffness_bound_function(2)(y[0], y[1], most[2], most[3], pp)
+        y_next = etdrk4_step(rhs, t0, y, h, STIFF_ROWS, {2: b1, 3: b2})
     mapping = {S.x: y_next[0], S.v: y_next[1]}
     mapping.update({sym: pp[i] for i, sym in enumerate(S.PLANT_VECTOR)})
     xs, vs = to_casadi(end_stop_projection(S.x, S.v), mapping)
     out = ca.vertcat(xs, vs, y_next[2:])
     return ca.Function(f"bench_{integrator}_substep", [y, t0, prof, inp, pp, h],
                        [ca.cse(out)], ["y", "t0", "profile", "inp", "pp", "h"], ["y_next"])
+
+
+_VECTOR_INDEX = {s.name: i for i, s in enumerate(S.PLANT_VECTOR + BN.BENCH_VECTOR)}
+
+
+@cache
+def opening_function() -> ca.Function:
+    """``(t, profile_j[6], pp) -> a_j(t)``: one valve's opening (pneumodel.symbolic.bench)."""
+    n_pp = len(S.PLANT_VECTOR) + len(BN.BENCH_VECTOR)
+    t, pr, pp = ca.SX.sym("t"), ca.SX.sym("profile", 6), ca.SX.sym("pp", n_pp)
+    syms = _PROFILE_SYMBOLS[:6]
+    mapping = _plant_mapping(pp)
+    mapping.update({sym: pr[i] for i, sym in enumerate(syms)})
+    mapping[_t] = t
+    (a,) = to_casadi([BN.opening_at(_t, *syms)], mapping)
+    return ca.Function("opening", [t, pr, pp], [a])
+
+
+@cache
+def stiffness_bound_function(chamber: int) -> ca.Function:
+    """``(x, v, a_supply, a_exhaust, pp) -> bound`` [1/s]: the steepest pressure rate of
+    chamber ``chamber`` (:func:`pneumodel.symbolic.bench.pressure_stiffness_bound`)."""
+    n_pp = len(S.PLANT_VECTOR) + len(BN.BENCH_VECTOR)
+    x, v, a_s, a_e = (ca.SX.sym(n) for n in ("x", "v", "a_supply", "a_exhaust"))
+    pp = ca.SX.sym("pp", n_pp)
+    syms = sp.symbols("a_sup a_exh", real=True)
+    mapping = _plant_mapping(pp)
+    mapping.update({S.x: x, S.v: v, syms[0]: a_s, syms[1]: a_e})
+    (b,) = to_casadi([BN.pressure_stiffness_bound(S.x, S.v, *syms, chamber)], mapping)
+    return ca.Function(f"stiffness_bound_{chamber}", [x, v, a_s, a_e, pp], [b])
 
 
 def _integrate(y, prof, inp, pp, t_s, substeps: int, integrator: str):
@@ -127,11 +173,9 @@ def _sample_program(options):
     commands = BN.valve_commands(e.mode1, e.mode2)
     valves = Program()
     buffers = [[st[f"cmd{j}_{i}"] for i in range(1, layout.taps + 1)] for j in range(1, 5)]
-    levels = [st[f"y{j}"] for j in range(1, 5)]
     openings = [st[f"a{j}"] for j in range(1, 5)]
-    profiles, levels_next, buffers_next, openings_next = BN.valve_sample(
-        valves, commands, buffers, levels, openings)
-    return prog, measured, e, valves, profiles, levels_next, buffers_next, openings_next
+    profiles, buffers_next, openings_next = BN.valve_sample(valves, commands, buffers, openings)
+    return prog, measured, e, valves, profiles, buffers_next, openings_next
 
 
 @cache
@@ -144,8 +188,8 @@ def bench_step_function(options) -> ca.Function:
                                                  + layout.plant_states)}
     mapping.update({sym: w[i] for i, sym in enumerate(layout.sample_input)})
     mapping.update({sym: p[i] for i, sym in enumerate(layout.parameter_vector)})
-    (sensors, measured, e, valves, profiles, levels_next, buffers_next,
-     openings_next) = _sample_program(options)
+    sensors, measured, e, valves, profiles, buffers_next, openings_next = \
+        _sample_program(options)
     m_values = program_to_casadi(sensors, list(measured), mapping)
     mapping.update(dict(zip(BN.MEASURED, m_values)))
     ctrl = program_to_casadi(e.program, e.outputs(), mapping)
@@ -153,11 +197,9 @@ def bench_step_function(options) -> ca.Function:
     mapping.update({e.mode1: rec_ctrl[5], e.mode2: rec_ctrl[6]})
     flat_profiles = [q for prof in profiles for q in prof]
     flat_buffers = [q for buf in buffers_next for q in buf]
-    vout = program_to_casadi(valves, [*flat_profiles, *levels_next, *flat_buffers,
-                                      *openings_next], mapping)
+    vout = program_to_casadi(valves, [*flat_profiles, *flat_buffers, *openings_next], mapping)
     prof = ca.vertcat(*vout[:N_PROFILE])
     rest = vout[N_PROFILE:]
-    levels_n, rest = rest[:4], rest[4:]
     buffers_n, openings_n = rest[:len(flat_buffers)], rest[len(flat_buffers):]
     names = [s.name for s in layout.plant_states]
     i_quad = names.index("m_supply")
@@ -168,15 +210,16 @@ def bench_step_function(options) -> ca.Function:
     # Everything per sample in SX; the plant steps as inlined calls or a loop (MX).
     sample = ca.Function("bench_sample", [X, w, p], [
         y0, prof, ca.vertcat(*c_next) if nc else ca.SX(0, 1), ca.vertcat(*rec_ctrl),
-        ca.vertcat(*levels_n), ca.vertcat(*buffers_n) if buffers_n else ca.SX(0, 1),
+        ca.vertcat(*buffers_n) if buffers_n else ca.SX(0, 1),
         ca.vertcat(*openings_n), ca.vertcat(*m_values)])
-    Xm, wm, pm = ca.MX.sym("X", nx), ca.MX.sym("w", options.n_input), ca.MX.sym("p", layout.n_param)
-    y0m, profm, c_n, r_c, lev, buf, opn, meas = sample(Xm, wm, pm)
+    Xm, wm = ca.MX.sym("X", nx), ca.MX.sym("w", options.n_input)
+    pm = ca.MX.sym("p", layout.n_param)
+    y0m, profm, c_n, r_c, buf, opn, meas = sample(Xm, wm, pm)
     t_sm = pm[layout.parameter_vector.index(S.T_s)]
     del t_s
     y1 = _integrate(y0m, profm, wm[3:6], pm[0:n_pp], t_sm, options.substeps, options.integrator)
     # The bench's states in their layout order (Layout._bench_states).
-    state_next = ca.vertcat(y1[0:4], c_n, y1[4], y1[5], opn, lev, buf, meas)
+    state_next = ca.vertcat(y1[0:4], c_n, y1[4], y1[5], opn, buf, meas)
     openings_start = Xm[4 + nc + i_quad + 2: 4 + nc + i_quad + 6]
     rec = ca.vertcat(Xm[0:4], wm[0], r_c, c_n, openings_start, meas, y1[4], y1[5])
     return ca.Function("step", [Xm, wm, pm], [state_next, rec], ["X", "w", "p"],
@@ -186,9 +229,14 @@ def bench_step_function(options) -> ca.Function:
 def bench_fingerprint_parts(options) -> list[str]:
     """What identifies the bench's equations and scheme in a model hash."""
     prog, rhs = _bench_rhs_program()
-    (sensors, measured, e, valves, profiles, levels_next, buffers_next,
-     openings_next) = _sample_program(options)
-    parts = ["bench", f"integrator={options.integrator} stiff={STIFF_ROWS}",
+    sensors, measured, e, valves, profiles, buffers_next, openings_next = \
+        _sample_program(options)
+    # The generators' own source (this module and the integrators): the bench's numeric
+    # scheme is code, not only expressions; any edit to it must miss the cache.
+    from . import integrators
+
+    sources = [inspect.getsource(m) for m in (integrators, sys.modules[__name__])]
+    parts = ["bench", f"integrator={options.integrator} stiff={STIFF_ROWS}", *sources,
              f"etd series |z|<{SERIES_RADIUS} terms={SERIES_TERMS}",
              *(f"{k}={sp.srepr(v)}" for k, v in CLOSED_FORMS.items()),
              *prog.to_strings(), *(sp.srepr(r) for r in rhs),

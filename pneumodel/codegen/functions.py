@@ -321,7 +321,12 @@ def model_fingerprint(options: ModelOptions) -> str:
     parts += [f"{k}={sp.srepr(v)}" for k, v in S.DERIVED_DEFINITIONS.items()]
     parts += [f"{k}={sp.srepr(v)}" for k, v in layout.constant_definitions().items()]
     if options.integrator != "rk4":
+        import inspect
+
+        from . import integrators
+
         parts.append(f"integrator {options.integrator}: stiff rows {STIFF_ROWS}")
+        parts.append(inspect.getsource(integrators))
     if options.plant == "bench":
         from .bench_loop import bench_fingerprint_parts
 

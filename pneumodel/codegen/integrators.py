@@ -8,8 +8,8 @@ friction law is stiff the same way in the velocity row.
 
 ``etdrk4`` is the fourth-order exponential time-differencing Runge-Kutta scheme of Cox and
 Matthews (J. Comput. Phys. 176, 2002) with a *diagonal* linear part L = diag(dF_i/dy_i),
-evaluated at the start of each step for the stiff rows (velocity and pressures; zero for the
-others), so that a stiff row's linear part is integrated exactly:
+for the stiff rows (velocity and pressures; zero for the others) the stiffer of its values at
+the start and the end of the step, so that a stiff row's linear part is integrated exactly:
 
 * it is stable for any h |lambda| on the negative real axis (the linear test equation is
   solved exactly, and the pressure relaxes to the port pressure without overshoot);
@@ -36,9 +36,10 @@ __all__ = ["rk4_step", "etdrk4_step", "etd_coefficients", "SERIES_RADIUS", "SERI
 
 #: |z| below which the coefficient functions are evaluated by their Taylor series.
 SERIES_RADIUS = 0.2
-#: Terms of the Taylor series: the truncation error at |z| = 0.2 is below 1e-17 (and the
-#: closed forms lose at most 24 eps / 0.2^3 = 7e-13 relative just above it).
-SERIES_TERMS = 10
+#: Terms of the Taylor series: the truncation error at |z| = 0.2 is below 1e-16 relative
+#: (10 terms left 1.4e-14 for f1; measured); the closed forms lose at most
+#: 24 eps / 0.2^3 = 7e-13 relative just above the radius.
+SERIES_TERMS = 12
 
 _z = sp.Symbol("z")
 #: The closed forms (Cox and Matthews 2002, (26)): phi_1(z) = (e^z - 1)/z and the three
@@ -115,16 +116,27 @@ def rk4_step(f: Callable, t, y, h):
     return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def etdrk4_step(f: Callable, t, y: ca.SX, h, stiff_rows: Sequence[int]):
+def etdrk4_step(f: Callable, t, y: ca.SX, h, stiff_rows: Sequence[int], bound=None):
     """One ETDRK4 step of y' = f(t, y) with L = diag(dF_i/dy_i) on ``stiff_rows``.
 
     ``y`` must be a casadi SX symbol (the Jacobian diagonal is taken with respect to it);
-    rows not in ``stiff_rows`` have L = 0 and are advanced by classical RK4."""
+    rows not in ``stiff_rows`` have L = 0 and are advanced by classical RK4. ``bound``
+    (optional) maps each stiff row to a lower bound of its Jacobian diagonal over the step:
+    L is never less stiff than it. (With the true eigenvalue between L and 0 the step's
+    amplification stays in [0, 1] for every h; with it beyond L the explicit remainder can
+    be unstable: a pressure that reaches the steep laminar tail within the step.)"""
     n = y.shape[0]
     fu = f(t, y)
+    # The linear part is the Jacobian diagonal at the start of the step and at its end (the
+    # state at the start): a forcing that changes within the step (a valve opening at a
+    # dead-time offset) can make a row stiff only later in the step, so the stiffer of the two
+    # is taken. Any fixed L keeps the scheme's order; the stiff one keeps it stable.
+    f_end = f(t + h, y)
     lam = [ca.SX(0)] * n
     for i in stiff_rows:
-        lam[i] = ca.jacobian(fu[i], y[i])
+        lam[i] = ca.fmin(ca.jacobian(fu[i], y[i]), ca.jacobian(f_end[i], y[i]))
+        if bound is not None and i in bound:
+            lam[i] = ca.fmin(lam[i], bound[i])
     phi, w1, w2, w3 = [], [], [], []
     for i in range(n):
         if i in stiff_rows:

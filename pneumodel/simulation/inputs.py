@@ -152,7 +152,8 @@ def sample_inputs(scenario: Scenario, t: np.ndarray) -> np.ndarray:
 
 def sensor_noise(bench: BenchParameters, n_samples: int) -> np.ndarray:
     """Standard normal deviates of the two pressure sensors, 2 x n_samples, from
-    ``bench.noise_seed`` (numpy's PCG64): the same seed gives the same noise, so every
-    controller of a comparison sees the same sensor noise."""
-    rng = np.random.default_rng(bench.noise_seed)
-    return rng.standard_normal((2, n_samples))
+    ``bench.noise_seed`` (numpy's PCG64, one stream per sensor seeded (seed, sensor)): the
+    same seed gives the same noise, so every controller of a comparison sees the same sensor
+    noise, and a sensor's first samples do not depend on the length of the run."""
+    return np.vstack([np.random.default_rng([bench.noise_seed, i]).standard_normal(n_samples)
+                      for i in (1, 2)])

@@ -72,8 +72,10 @@ class SimulationResult:
     info: dict = field(default_factory=dict)
 
 
-#: Relative margin of the exhaust-undershoot check (:func:`_exhaust_undershoot`).
-UNDERSHOOT_MARGIN = 1e-3
+#: Relative margin of the exhaust-undershoot check (:func:`_exhaust_undershoot`): 1 kPa at
+#: p_atm, far above round-off and the sensor-free model's legitimate dips, far below the
+#: 21 kPa the thesis scheme overshoots by at the x = 0 stop.
+UNDERSHOOT_MARGIN = 1e-2
 
 
 def _exhaust_undershoot(records: np.ndarray, previous: np.ndarray | None,
@@ -90,6 +92,10 @@ def _exhaust_undershoot(records: np.ndarray, previous: np.ndarray | None,
     pressure stays positive. ``previous`` is the last sample of the previous chunk."""
     rows = records if previous is None else np.hstack([previous[:, None], records])
     v = rows[idx["v"]]
+    # A piston on a wall oscillates at sqrt(k_obj / M) (~5000 rad/s): its velocity may change
+    # sign within a sample, so a sample whose load force changes is not judged.
+    f_l = rows[idx["f_l"]]
+    steady_load = f_l[:-1] == f_l[1:]
     out = np.zeros(rows.shape[1] - 1, dtype=bool)
     for chamber, volume_sign, exhaust in ((1, 1.0, "a2"), (2, -1.0, "a4")):
         p = rows[idx[f"p{chamber}"]]
@@ -98,7 +104,8 @@ def _exhaust_undershoot(records: np.ndarray, previous: np.ndarray | None,
             open_ = (a[:-1] > 0.0) | (a[1:] > 0.0)
         else:  # ideal valves: the chamber's mode, held over the sample
             open_ = rows[idx[f"mode{chamber}"]][:-1] < -0.5
-        not_expanding = (volume_sign * v[:-1] <= 0.0) & (volume_sign * v[1:] <= 0.0)
+        not_expanding = (volume_sign * v[:-1] <= 0.0) & (volume_sign * v[1:] <= 0.0) \
+            & steady_load
         out |= (open_ & not_expanding & (p[1:] < p[:-1])
                 & (p[1:] < p_atm * (1.0 - UNDERSHOOT_MARGIN)))
     # out[j] judges the sample that ends at rows[:, j + 1]: the chunk's own sample index.

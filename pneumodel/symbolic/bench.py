@@ -52,7 +52,7 @@ import sympy as sp
 
 from .program import Program
 from .plant import chamber_volumes, clamp, load_force, pressure_rate
-from .symbols import A1, A2, PLANT_STATE, Ap, P, T_s
+from .symbols import A1, A2, PLANT_STATE, Ap, P, T_s, kRT
 
 __all__ = [
     "BENCH_NAMES", "B", "BENCH_DERIVED_DEFINITIONS", "BENCH_VECTOR", "RHO_ANR", "T_ANR",
@@ -87,9 +87,9 @@ B: dict[str, sp.Symbol] = {
 iso_coeff, psi_lam, alpha_p, alpha_v, rate_open, rate_close = (
     sp.Symbol(n, **_pos) for n in
     ("iso_coeff", "psi_lam", "alpha_p", "alpha_v", "rate_open", "rate_close"))
-n_on, n_off, tau_on, tau_off, on_first, tau_first, tau_second = (
+n_slow, n_fast, tau_slow, tau_fast, on_slower, tau_first, tau_second = (
     sp.Symbol(n, nonnegative=True, real=True) for n in
-    ("n_on", "n_off", "tau_on", "tau_off", "on_first", "tau_first", "tau_second"))
+    ("n_slow", "n_fast", "tau_slow", "tau_fast", "on_slower", "tau_first", "tau_second"))
 
 
 def _floor_samples(d):
@@ -98,13 +98,9 @@ def _floor_samples(d):
     return sp.floor(d / T_s + sp.Rational(1, 10**9))
 
 
-_n_on, _n_off = _floor_samples(B["dead_time_on"]), _floor_samples(B["dead_time_off"])
-_tau_on = B["dead_time_on"] - _n_on * T_s
-_tau_off = B["dead_time_off"] - _n_off * T_s
-# Order of the two events in a sample: the earlier offset first; at equal offsets the older
-# command (more samples back) first, so the newer one wins.
-_on_first = sp.Piecewise((1, _tau_on < _tau_off), (1, sp.And(sp.Eq(_tau_on, _tau_off),
-                                                             _n_on > _n_off)), (0, True))
+_d_slow = sp.Max(B["dead_time_on"], B["dead_time_off"])
+_d_fast = sp.Min(B["dead_time_on"], B["dead_time_off"])
+_n_slow, _n_fast = _floor_samples(_d_slow), _floor_samples(_d_fast)
 _b, _m, _rl = B["critical_ratio"], B["subsonic_index"], B["laminar_ratio"]
 #: Definitions of the per-run bench constants (printed in the derivation record).
 BENCH_DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
@@ -114,8 +110,11 @@ BENCH_DERIVED_DEFINITIONS: dict[sp.Symbol, sp.Expr] = {
     alpha_v: 1 - sp.exp(-2 * sp.pi * B["velocity_filter_hz"] * T_s),
     rate_open: 1 / B["stroke_time_open"],
     rate_close: 1 / B["stroke_time_close"],
-    n_on: _n_on, n_off: _n_off, tau_on: _tau_on, tau_off: _tau_off, on_first: _on_first,
-    tau_first: sp.Min(_tau_on, _tau_off), tau_second: sp.Max(_tau_on, _tau_off),
+    n_slow: _n_slow, n_fast: _n_fast,
+    tau_slow: _d_slow - _n_slow * T_s, tau_fast: _d_fast - _n_fast * T_s,
+    on_slower: sp.Piecewise((1, B["dead_time_on"] >= B["dead_time_off"]), (0, True)),
+    tau_first: sp.Min(_d_slow - _n_slow * T_s, _d_fast - _n_fast * T_s),
+    tau_second: sp.Max(_d_slow - _n_slow * T_s, _d_fast - _n_fast * T_s),
 }
 #: Order of the bench part of the parameter vector (after the thesis plant's).
 BENCH_VECTOR: tuple[sp.Symbol, ...] = tuple(B.values()) + tuple(BENCH_DERIVED_DEFINITIONS)
@@ -197,20 +196,33 @@ def bench_rhs(state, openings, leak1, leak2, f_ext, prog: Program | None = None)
     prog = prog if prog is not None else Program()
     x, v, p1, p2 = state[:4]
     a1, a2, a3, a4 = openings
-    V1, V2 = chamber_volumes(x)
+    # The end stops as constraints inside the step, not only as the projection after it: an
+    # integrator stage may put the piston beyond a stop (h v > x_inact at impact speed), where
+    # the volume would shrink to nothing or below, and at rest on a stop a stage's virtual
+    # motion into it would pump the chamber above its port pressure. On a stop and moving (or
+    # pushed) into it, the piston's volumes stay at the stop's, their rate is 0 and the stop
+    # takes the force.
+    at_low = sp.And(x <= 0, v <= 0)
+    at_high = sp.And(x >= P["stroke"], v >= 0)
+    x_c = prog.let("x_in_stroke", clamp(x, 0, P["stroke"]))
+    v_c = prog.let("v_free", sp.Piecewise((0, at_low), (0, at_high), (v, True)))
+    V1, V2 = chamber_volumes(x_c)
     q1 = prog.let("q_v1", a1 * iso6358_flow(P["p_supply"], p1, prog, "_v1"))
     q2 = prog.let("q_v2", a2 * iso6358_flow(p1, P["p_atm"], prog, "_v2"))
     q3 = prog.let("q_v3", a3 * iso6358_flow(P["p_supply"], p2, prog, "_v3"))
     q4 = prog.let("q_v4", a4 * iso6358_flow(p2, P["p_atm"], prog, "_v4"))
     valves1, valves2 = prog.let("mdot_valves1", q1 - q2), prog.let("mdot_valves2", q3 - q4)
     mdot1, mdot2 = valves1 + leak1, valves2 + leak2
-    net = (p1 * A1 - p2 * A2 - P["p_atm"] * Ap - P["beta"] * v - stribeck_friction(v)
-           - load_force(x, f_ext))
+    net = prog.let("net_force", p1 * A1 - p2 * A2 - P["p_atm"] * Ap - P["beta"] * v_c
+                   - stribeck_friction(v_c) - load_force(x_c, f_ext))
+    pushed_low = sp.And(x <= 0, v <= 0, net <= 0)
+    pushed_high = sp.And(x >= P["stroke"], v >= 0, net >= 0)
+    accel = sp.Piecewise((0, pushed_low), (0, pushed_high), (net / P["mass"], True))
     return (
-        v,
-        net / P["mass"],
-        pressure_rate(mdot1, p1, V1, A1 * v),
-        pressure_rate(mdot2, p2, V2, -A2 * v),
+        v_c,
+        accel,
+        pressure_rate(mdot1, p1, V1, A1 * v_c),
+        pressure_rate(mdot2, p2, V2, -A2 * v_c),
         q1 + q3,  # drawn from the supply (negative: back-flow into it)
         sp.Abs(valves1) + sp.Abs(valves2),  # delivered-flow effort
     )
@@ -244,43 +256,74 @@ def valve_commands(mode1, mode2):
         on(mode2 > sp.Rational(1, 2)), on(mode2 < -sp.Rational(1, 2))
 
 
-def _tap(taps_values, n):
-    """The command ``n`` samples back (n a per-run constant): taps_values[0] is the current."""
-    pieces = [(value, n < i + sp.Rational(1, 2)) for i, value in enumerate(taps_values[:-1])]
-    return sp.Piecewise(*pieces, (taps_values[-1], True))
+def _window_level(history, lo, hi):
+    """The delayed command from the commands ``lo`` .. ``hi`` samples back (per-run constant
+    tap indices; ``history[j]`` is the command j samples back): all of them on (AND) when the
+    opening delay is the slower, any of them on (OR) when the closing delay is."""
+    inside = [sp.And(lo < j + sp.Rational(1, 2), hi > j - sp.Rational(1, 2))
+              for j in range(len(history))]
+    all_on = sp.Mul(*[sp.Piecewise((c, w), (1, True)) for c, w in zip(history, inside)])
+    none_on = sp.Mul(*[sp.Piecewise((1 - c, w), (1, True)) for c, w in zip(history, inside)])
+    return sp.Piecewise((all_on, on_slower > sp.Rational(1, 2)), (1 - none_on, True))
 
 
-def valve_sample(prog: Program, commands, buffers, levels, openings):
-    """The four valves over one sample: dead time (exact, from the command buffer) and the
+def valve_sample(prog: Program, commands, buffers, openings):
+    """The four valves over one sample: dead times (exact, from the command buffer) and the
     ramp of the opening fraction.
+
+    The valve's delayed command y(t) with an opening delay d_on and a closing delay d_off is
+    on at time t iff the command was on throughout [t - d_on, t - d_off] (d_on >= d_off) or at
+    some time of [t - d_off, t - d_on] (d_on < d_off): an opening takes effect d_on after the
+    command, a closing d_off after it, and a pulse shorter than |d_on - d_off| never reaches
+    the valve (as a real valve swallows it), whatever the order of the events. With the
+    command constant over each sample, the window covers whole buffer taps that change only
+    at the sample offsets tau_first, tau_second: y is constant on the three pieces.
 
     Parameters
     ----------
     commands : (c1..c4) of this sample. buffers : per valve the commands 1..taps samples back.
-    levels : per valve the delayed command y at the sample start. openings : a at the start.
+    openings : the opening fractions a at the sample start.
 
     Returns
     -------
     profiles : per valve (a0, r0, a1, r1, a2, r2) for :func:`opening_at`.
-    next_levels, next_buffers, next_openings : the states at the next sample.
+    next_buffers, next_openings : the states at the next sample.
     """
     rate = lambda y: y * rate_open - (1 - y) * rate_close  # noqa: E731
-    profiles, next_levels, next_buffers, next_openings = [], [], [], []
-    for j, (c, buf, y0, a0) in enumerate(zip(commands, buffers, levels, openings), start=1):
+    # Tap ranges of the window on each piece: the slower delay's end of the window is one
+    # sample further back until the sample offset tau_slow is reached (likewise the faster).
+    slow_first = sp.Piecewise((1, tau_slow < tau_fast), (0, True))
+    pieces = (
+        (n_fast + 1, n_slow + 1),                                    # [0, tau_first)
+        (n_fast + slow_first, n_slow + 1 - slow_first),              # [tau_first, tau_second)
+        (n_fast, n_slow),                                            # [tau_second, T_s)
+    )
+    profiles, next_buffers, next_openings = [], [], []
+    for j, (c, buf, a0) in enumerate(zip(commands, buffers, openings), start=1):
         c = prog.let(f"c{j}", c)
         history = [c, *buf]
-        rise = prog.let(f"rise{j}", _tap(history, n_on) * (1 - _tap(history, n_on + 1)))
-        fall = prog.let(f"fall{j}", (1 - _tap(history, n_off)) * _tap(history, n_off + 1))
-        after_on = lambda y, rise=rise: sp.Piecewise((1, rise > sp.Rational(1, 2)), (y, True))  # noqa: E731
-        after_off = lambda y, fall=fall: sp.Piecewise((0, fall > sp.Rational(1, 2)), (y, True))  # noqa: E731
-        first_on = on_first > sp.Rational(1, 2)
-        y1 = prog.let(f"y{j}_1", sp.Piecewise((after_on(y0), first_on), (after_off(y0), True)))
-        y2 = prog.let(f"y{j}_2", sp.Piecewise((after_off(y1), first_on), (after_on(y1), True)))
-        r0, r1, r2 = (prog.let(f"r{j}_{k}", rate(y)) for k, y in enumerate((y0, y1, y2)))
+        levels = [prog.let(f"y{j}_{k}", _window_level(history, lo, hi))
+                  for k, (lo, hi) in enumerate(pieces)]
+        r0, r1, r2 = (prog.let(f"r{j}_{k}", rate(y)) for k, y in enumerate(levels))
         a1 = prog.let(f"a{j}_1", clamp(a0 + r0 * tau_first, 0, 1))
         a2 = prog.let(f"a{j}_2", clamp(a1 + r1 * (tau_second - tau_first), 0, 1))
         profiles.append((a0, r0, a1, r1, a2, r2))
-        next_levels.append(y2)
         next_buffers.append([c, *buf[:-1]] if buf else [])
         next_openings.append(prog.let(f"a{j}_end", clamp(a2 + r2 * (T_s - tau_second), 0, 1)))
-    return profiles, next_levels, next_buffers, next_openings
+    return profiles, next_buffers, next_openings
+
+
+def pressure_stiffness_bound(x, v, a_supply, a_exhaust, chamber: int):
+    """The most negative value d(dp_i/dt)/dp_i can take [1/s] with the chamber's valves open
+    at most ``a_supply``, ``a_exhaust``: the ISO 6358 law is steepest in its laminar tail
+    (slope iso_coeff psi_lam / (1 - r_lam) for either valve; with m = 0.5 the subsonic branch
+    reaches half of it), plus the volume term -k dV/dt / V. The exponential integrator's
+    linear part must be at least this stiff over a step in which the pressure may reach the
+    tail (an underestimate is unstable, an overestimate is not)."""
+    x_c = clamp(x, 0, P["stroke"])
+    at_stop = sp.Or(sp.And(x <= 0, v <= 0), sp.And(x >= P["stroke"], v >= 0))
+    v_c = sp.Piecewise((0, at_stop), (v, True))
+    volume = chamber_volumes(x_c)[chamber - 1]
+    dvolume = (A1 * v_c, -A2 * v_c)[chamber - 1]
+    slope = iso_coeff * psi_lam / (1 - _rl)
+    return -(kRT * slope * (a_supply + a_exhaust) + P["k_gas"] * dvolume) / volume

@@ -103,10 +103,9 @@ class Layout:
 
     def _bench_states(self) -> None:
         # The bench's discrete and quadrature states (pneumodel.symbolic.bench), in this order:
-        # the two quadratures, openings, delayed command levels, the command buffer, sensors.
+        # the two quadratures, openings, the command buffer, sensors.
         names: list[tuple[str, str | float]] = [("m_supply", 0.0), ("m_effort", 0.0)]
         names += [(f"a{j}", 0.0) for j in range(1, 5)]
-        names += [(f"y{j}", 0.0) for j in range(1, 5)]
         names += [(f"cmd{j}_{i}", 0.0) for j in range(1, 5) for i in range(1, self.taps + 1)]
         names += [("x_m_prev", "position"), ("v_est", 0.0), ("p1_f", "pressure1"),
                   ("p2_f", "pressure2")]
