@@ -350,9 +350,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                     workers=args.workers)
     doc = json.loads(path.read_text())
     state = "complete" if doc["complete"] else "INCOMPLETE (interrupted)"
-    print(f"wrote {path} ({state}): exact J {doc['normaliser']} "
-          f"{doc['thesis']['exact_cost']:.4f}, tuned {doc['tuned']['exact_cost']:.4f}"
-          + (f", baseline {doc['baseline']['exact_cost']:.4f}" if "baseline" in doc else ""))
+    def cost(part: str) -> str:  # a failed run's J is written as null
+        value = doc[part]["exact_cost"]
+        return "failed" if value is None else f"{value:.4f}"
+
+    print(f"wrote {path} ({state}): exact J preset gains {cost('thesis')}, tuned "
+          f"{cost('tuned')}" + (f", baseline {cost('baseline')}" if "baseline" in doc else ""))
     return 0 if doc["complete"] else 130
 
 

@@ -5,21 +5,26 @@ Preset ``bench-fast`` with the ADRC gains that run on the bench (omega_c = 300, 
 per sample, at the sample start; ``m_supply`` and ``m_effort`` after the sample) and compares it
 with what the bench model says it must be, recomputed here with numpy from the preset:
 
-* end stops with a stiff dead volume (x_inact = 0.1 mm): the chamber pressures stay between
-  the port pressures while the piston rests on a stop; classical RK4 cannot do it;
-* sensors: encoder counts, the pressure filter and noise reproduced sample by sample;
-* valves: the openings at every sample from the recorded commands, the dead time and the
-  stroke times (an exact event-based reference);
+* end stops with a stiff dead volume (x_inact = 0.1 mm): at rest on a stop the chamber
+  pressures stay between the port pressures and the chamber the stop closes is at the
+  pressure of its open port; classical RK4 cannot do it. The thesis plant's RK4 driven into
+  a stop trips the runner's exhaust-undershoot check, its ETDRK4 does not;
+* sensors: encoder counts, the pressure filter and noise reproduced sample by sample (one
+  noise stream per sensor, independent of the run's length);
+* valves: the openings at every sample from the recorded commands, the dead times (the
+  window rule: pulses shorter than |d_on - d_off| are swallowed) and the stroke times (an
+  exact reference);
 * air: the supply quadrature and the reported litres;
 * backends, the thesis model hash, reproducibility.
 
-The first bench build of each structural option (integrator, substeps) takes a few seconds;
+The first bench build of each structural option (integrator, substeps, dead-time taps) takes a
+few seconds;
 the runs themselves take ~0.05 s.
 """
 
 from __future__ import annotations
 
-import bisect
+import dataclasses
 import math
 from fractions import Fraction
 
@@ -103,33 +108,86 @@ def _resting(result):
     return (v == 0) & ((x == 0) | (x == STROKE))
 
 
-def _check_band(result):
-    """The chamber pressures in the band at every sample at rest on a stop."""
+def _held_for(mask, n):
+    """mask[k] and mask[k - 1] ... and mask[k - n + 1] (False for k < n - 1)."""
+    out = mask.copy()
+    for s in range(1, n):
+        out[s:] &= mask[:-s]
+        out[:s] = False
+    return out
+
+
+#: Samples at rest on a stop before the band and the port pressure are checked in a run that
+#: strikes the stop: the impact compresses the dead volume (to ~9 bar at 1 m/s; the chamber
+#: on the other side expands, below p_atm on a rebound), which the open valve takes this
+#: long to undo in the large chamber.
+SETTLE = 3
+
+
+def _check_band(result, settled=False):
+    """The chamber pressures in the band at rest on a stop: at every sample at rest (a piston
+    held on the stop from the start: constant volumes and flows towards the port pressures
+    keep the band invariant), or (``settled``) at the samples at rest for SETTLE samples with
+    one of the chamber's valves open over them (after an impact, a chamber may be
+    compressed above p_supply or expanded below p_atm, and it stays there with its valves
+    shut)."""
     tr = result.trajectory
     rest = _resting(result)
-    for name in ("p1", "p2"):
-        p = tr[name][rest]
+    for i, (supply, exhaust) in ((1, ("a1", "a2")), (2, ("a3", "a4"))):
+        if settled:
+            port_open = (tr[supply] > 0) | (tr[exhaust] > 0)
+            at = _held_for(rest & port_open, SETTLE)
+            assert at.sum() >= 10, f"p{i}: only {at.sum()} settled samples at rest"
+        else:
+            at = rest
+        p = tr[f"p{i}"][at]
         worst = np.flatnonzero((p < BAND[0]) | (p > BAND[1]))
         assert worst.size == 0, (
-            f"{name} = {p[worst[0]] / P_S:.4f} p_supply at rest on a stop (t = "
-            f"{tr['t'][rest][worst[0]]:.4f} s), outside [{BAND[0] / P_ATM:.2f} p_atm, "
+            f"p{i} = {p[worst[0]] / P_S:.4f} p_supply at rest on a stop (t = "
+            f"{tr['t'][at][worst[0]]:.4f} s), outside [{BAND[0] / P_ATM:.2f} p_atm, "
             f"{BAND[1] / P_S:.2f} p_supply]")
 
 
+def _check_port(result):
+    """At rest on a stop, the chamber the stop closes (the dead volume, ~0.03 cm^3: it
+    follows its port within microseconds) is at the pressure of its one open port: where its
+    supply valve is fully open and its exhaust valve shut at SETTLE consecutive sample starts
+    (or the reverse), p = p_supply (p_atm) to 1e-6. Returns the number of samples checked."""
+    tr = result.trajectory
+    x, v = tr["x"], tr["v"]
+    checked = 0
+    for i, stop, supply, exhaust in ((1, 0.0, "a1", "a2"), (2, STROKE, "a3", "a4")):
+        rest = (v == 0) & (x == stop)
+        for port, (open_, shut), p_port in (("supply", (supply, exhaust), P_S),
+                                             ("atmosphere", (exhaust, supply), P_ATM)):
+            at = _held_for(rest & (tr[open_] == 1) & (tr[shut] == 0), SETTLE)
+            dev = np.abs(tr[f"p{i}"][at] / p_port - 1)
+            if dev.size:
+                k = int(np.argmax(dev))
+                assert dev[k] <= 1e-6, (
+                    f"p{i} = {tr[f'p{i}'][at][k] / p_port:.6f} x the {port} pressure at rest "
+                    f"on the stop with only that port open (t = {tr['t'][at][k]:.4f} s)")
+            checked += dev.size
+    return checked
+
+
 def _check_stops(result):
-    """Both stops reached (at rest on each); the band at rest."""
+    """Both stops reached (at rest on each); the band once settled at rest; the port."""
     tr = result.trajectory
     rest = _resting(result)
     assert np.any(rest & (tr["x"] == 0)), "never at rest on the stop at x = 0"
     assert np.any(rest & (tr["x"] == STROKE)), "never at rest on the stop at x = stroke"
-    _check_band(result)
+    _check_band(result, settled=True)
+    assert _check_port(result) >= 10
 
 
 def _check_held(result, x):
-    """The load holds the piston on the stop at ``x`` for the whole run; the band at rest."""
+    """The load holds the piston on the stop at ``x`` for the whole run; the band at every
+    sample; the port."""
     rest = _resting(result)
     assert rest.all() and np.all(result.trajectory["x"] == x)
     _check_band(result)
+    assert _check_port(result) >= 100
 
 
 def _switches_on(result):
@@ -145,27 +203,45 @@ def _check_refinement(coarse, fine):
         assert pa == pytest.approx(pb, rel=0.01), name
 
 
+def _check_same_impact(coarse, fine):
+    """The free run against its refinement up to the first impact and the rest after it:
+    the same sample of arrival at x = 0, the approach within x_inact / 2, the same valve
+    commands until 10 samples after the arrival, and both at rest there for 10 samples.
+
+    (Not the whole run: the relay, the 1 um encoder and the impacts make the rest of it a
+    different, statistically similar bouncing cycle once any sensor count differs. Measured
+    with the default steps against refine 4: the approach differs by 19 um and 0.09 m/s at
+    the impact (0.89 vs 0.98 m/s; refine 16: 0.985), the commands first differ 15 samples
+    after it; the whole-run valve on-switch counts are [43, 44, 30, 30] (refine 1),
+    [46, 47, 28, 28] (4), [45, 46, 34, 33] (8), [46, 47, 32, 31] (16), and the sampled
+    pressure maxima 1.11-1.27 p_supply, with no trend: a 5 % / 1 % comparison fails between
+    refine 8 and 16 as well.)"""
+    a, b = coarse.trajectory, fine.trajectory
+    k0 = int(np.flatnonzero(a["x"] == 0)[0])
+    assert int(np.flatnonzero(b["x"] == 0)[0]) == k0, "arrival at x = 0 in another sample"
+    assert np.max(np.abs(a["x"][:k0] - b["x"][:k0])) <= X_INACT / 2
+    for name in ("mode1", "mode2"):
+        np.testing.assert_array_equal(a[name][:k0 + 10], b[name][:k0 + 10], err_msg=name)
+    for result in (coarse, fine):
+        assert _resting(result)[k0:k0 + 10].all()
+
+
 PARAMS = {"x_inact": X_INACT}
 
 
-@pytest.mark.xfail(strict=True, raises=SimulationFailure, reason=(
-    "package bug: the end stops are only a projection after each plant step; in the RK stages "
-    "the piston runs on into the dead volume, and an impact faster than ~x_inact / h (here "
-    "1.8 m/s against 0.1 mm / 0.1 ms) makes a stage volume A1 (x + x_inact) negative: "
-    "SimulationFailure 'non-positive chamber pressure' at t = 0.241 s (x = 0, p1 = -5.7e6 Pa)"))
 def test_end_stops_default_etdrk4(stop_files):
+    """Into x = 0 at ~1 m/s, then into x = stroke, at the preset's plant step (0.1 ms): no
+    failure, both stops reached, the band and the port pressure at rest, and the same impact
+    as with 4 x the steps."""
     result = run(stop_files["free"], params=PARAMS)
     _check_stops(result)
-    _check_refinement(result, run(stop_files["free"], params=PARAMS, refine=4))
+    _check_same_impact(result, run(stop_files["free"], params=PARAMS, refine=4))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "package bug: at rest on a stop with the load pressing into it, each plant step's stages "
-    "move the piston into the dead volume (by h^2 a / 2, a few % of 0.1 mm) and compress it; "
-    "the projection resets x and v but keeps that pressure, so the chamber is pumped above "
-    "the supply it is open to (p1 up to 1.06 p_supply at x = 0, p2 1.05 p_supply at x = L)"))
 @pytest.mark.parametrize("end", ["low", "high"])
 def test_end_stop_rest_band_pressed_default_etdrk4(stop_files, end):
+    """Held on a stop by the load for 0.3 s at the preset's plant step: the band at every
+    sample, the port pressure, and converged against 4 x the steps."""
     result = run(stop_files[end], params=PARAMS)
     _check_held(result, 0.0 if end == "low" else STROKE)
     _check_refinement(result, run(stop_files[end], params=PARAMS, refine=4))
@@ -186,23 +262,34 @@ def test_end_stops_refined_etdrk4(stop_files):
 @pytest.mark.parametrize("which", ["free", "low", "high"])
 def test_end_stops_rk4_fails(stop_files, which):
     """The check can fail: classical RK4 at the same plant step is unstable on the stiff
-    pressure rows at a stop (h |lambda| >> 2.8)."""
+    pressure rows at a stop (h |lambda| >> 2.8): it fails, or leaves the band, or (held on
+    x = stroke with V3 fully open) settles at a pressure that is not the port's (p2 = 0.74
+    p_supply, measured)."""
     try:
         result = run(stop_files[which], params=PARAMS, settings={"integrator": "rk4"})
     except SimulationFailure as exc:
         assert "pressure" in exc.reason or "non-finite" in exc.reason
         return
     assert result.info["substeps"] == SIM.substeps
-    with pytest.raises(AssertionError):
-        _check_band(result)
+    with pytest.raises(AssertionError, match="at rest on (a|the) stop"):
+        if which == "free":
+            _check_stops(result)
+        else:
+            _check_held(result, 0.0 if which == "low" else STROKE)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "package bug (minimal form of the one above): piston held on the stop x = L by the load, "
-    "V3 (supply -> 2) fully open, p2 = p_supply: the exact solution stays at p_supply, but 10 "
-    "ETDRK4 plant steps of 0.1 ms (with the end-stop projection) give p2 = 1.0023 p_supply "
-    "(1.0006 at 25 us): the stages compress the dead volume, the projection keeps it"))
-def test_stop_projection_keeps_the_pressure_at_the_port():
+@pytest.mark.parametrize("end", ["low", "high"])
+@pytest.mark.parametrize("p0", [P_S, 3.0e5])
+def test_stop_projection_keeps_the_pressure_at_the_port(end, p0):
+    """Piston held on a stop by the load, the supply valve of the chamber the stop closes
+    fully open (V1 at x = 0, V3 at x = L), the others shut: the exact solution goes to
+    p_supply monotonically (from p0 = p_supply it stays there). 10 ETDRK4 plant steps of
+    0.1 ms: the piston stays on the stop (the stages see it as a constraint: no virtual
+    motion into the dead volume), from p_supply the pressure stays there to 1e-12; from 3 bar
+    it rises monotonically and ends at p_supply to 1e-6, but the step that enters the laminar
+    tail from below overshoots the port by up to 0.1 % (measured 9.8e-4 at x = 0, 8.3e-4 at
+    x = L; 4.2e-4 with 25 us steps): truncation error, well inside the band's 2 %, undone in
+    the next step."""
     from pneumodel.codegen.bench_loop import _substep_function
     from pneumodel.simulation.inputs import parameter_vector
     from pneumodel.simulation.runner import prepare
@@ -214,14 +301,85 @@ def test_stop_projection_keeps_the_pressure_at_the_port():
     c = bench_constants(cfg.parameters, cfg.bench, TS)
     shut = [0.0, -c["rate_close"]] * 3
     open_ = [1.0, c["rate_open"]] * 3
-    profile = np.array(shut + shut + open_ + shut)  # valves V1..V4: only V3 open
+    if end == "low":  # valves V1..V4: only V1 open; the load pushes towards x = 0
+        x, row, profile, force = 0.0, 2, np.array(open_ + shut * 3), _LOAD
+        y = np.array([x, 0.0, p0, 3.0e5, 0.0, 0.0])
+    else:  # only V3 open
+        x, row, profile, force = STROKE, 3, np.array(shut * 2 + open_ + shut), -_LOAD
+        y = np.array([x, 0.0, 3.0e5, p0, 0.0, 0.0])
     step = _substep_function(SIM.integrator)
-    y = np.array([STROKE, 0.0, 3.0e5, P_S, 0.0, 0.0])
     h = TS / SIM.substeps
+    p = [p0]
     for k in range(SIM.substeps):
-        y = np.asarray(step(y, k * h, profile, [0.0, 0.0, -_LOAD], pp, h)).ravel()
-        assert y[0] == STROKE and y[1] == 0.0  # held on the stop
-    assert y[3] == pytest.approx(P_S, rel=1e-6)
+        y = np.asarray(step(y, k * h, profile, [0.0, 0.0, force], pp, h)).ravel()
+        assert y[0] == x and y[1] == 0.0  # held on the stop
+        p.append(y[row])
+    p = np.array(p) / P_S
+    if p0 == P_S:
+        assert np.all(np.abs(p - 1) <= 1e-12), p
+        return
+    top = int(np.argmax(p >= 1 - 1e-9))  # the first step at (or beyond) the port pressure
+    assert top > 0 and np.all(np.diff(p[:top + 1]) > 0), p
+    assert p.max() - 1 <= 2e-3, p
+    peak = int(np.argmax(p))  # at the port from the step after the overshoot on
+    assert peak < len(p) - 1 and np.all(np.abs(p[peak + 1:] - 1) <= 1e-6), p
+
+
+# The thesis plant (ideal valves, T_s = 1 us, 2 RK4 steps per sample) driven into x = 0: its
+# explicit step is beyond the stiff pressure mode's stability bound near the stop, which the
+# runner's exhaust-undershoot check catches; ETDRK4 on the same run does not undershoot.
+_THESIS_INTO_ZERO = """\
+description = "thesis plant into x = 0, then out"
+duration = 0.6
+x0 = 0.05
+
+[reference]
+kind = "steps"
+times = [0.0, 0.3]
+positions = [0.0, 0.15]
+"""
+UNDERSHOOT_REASON = ("chamber pressure fell below p_atm with its exhaust valve open and the "
+                     "chamber not expanding")
+
+
+@pytest.fixture(scope="module")
+def thesis_into_zero(tmp_path_factory):
+    path = tmp_path_factory.mktemp("thesis") / "into-zero.toml"
+    path.write_text(_THESIS_INTO_ZERO)
+    return path
+
+
+def test_thesis_rk4_into_the_stop_is_an_exhaust_undershoot(thesis_into_zero):
+    from pneumodel.simulation.runner import UNDERSHOOT_MARGIN
+
+    with pytest.raises(SimulationFailure) as info:
+        simulate("adrc", thesis_into_zero)
+    exc = info.value
+    assert UNDERSHOOT_REASON in exc.reason, exc.reason
+    assert 0.03 < exc.t < 0.05, exc.t  # measured: t = 0.0404 s, 0.56 mm from the stop
+    p_atm = load_preset("thesis").parameters.p_atm
+    assert exc.state["p1"] < p_atm * (1 - UNDERSHOOT_MARGIN)
+    assert exc.state["v"] <= 0 and 0 <= exc.state["x"] < 1e-3  # chamber 1 not expanding
+
+
+def test_thesis_etdrk4_into_the_stop_does_not_undershoot(thesis_into_zero):
+    """The same run with ETDRK4: no failure, and chamber 1 stays at or above p_atm (to 1e-3)
+    wherever its exhaust is open and it does not expand: at rest (v = 0: only at t = 0
+    here, the piston never reaches x = 0 but hovers 0.28 mm from it) and on the whole
+    approach to the stop (v <= 0; measured min 1.0000018 p_atm)."""
+    result = simulate("adrc", thesis_into_zero, settings={"integrator": "etdrk4"},
+                      window=(0.0, 0.6))
+    assert result.info["substeps"] == 2
+    tr = result.window  # every sample
+    assert len(tr["t"]) == 600_000
+    p_atm = result.preset.parameters.p_atm
+    p1, v, exhaust = tr["p1"], tr["v"], tr["mode1"] < -0.5
+    rest = exhaust & (v == 0)
+    assert rest.any() and np.all(p1[rest] >= p_atm * (1 - 1e-3))
+    closing = exhaust & (v <= 0)
+    assert closing.sum() > 100_000 and np.any(closing & (tr["x"] < 1e-3))
+    k = int(np.argmin(np.where(closing, p1, np.inf)))
+    assert p1[k] >= p_atm * (1 - 1e-3), (tr["t"][k], p1[k] / p_atm)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -283,6 +441,42 @@ def test_pressure_sensor_without_noise_and_filter():
         assert np.all(np.abs(np.round(pm / q) * q - pm) <= 1e-9 * pm)
 
 
+def test_sensor_noise_streams():
+    """One stream per sensor, seeded (noise_seed, 1) and (noise_seed, 2): a sensor's first
+    samples do not depend on the length of the run, and the two sensors differ."""
+    short, long_ = sensor_noise(BENCH, 50), sensor_noise(BENCH, 5000)
+    assert short.shape == (2, 50) and long_.shape == (2, 5000)
+    np.testing.assert_array_equal(short, long_[:, :50])
+    for i in (1, 2):
+        want = np.random.default_rng([BENCH.noise_seed, i]).standard_normal(50)
+        np.testing.assert_array_equal(short[i - 1], want)
+    assert not np.any(long_[0] == long_[1])
+    # Standard normal deviates (5000 samples: mean within 4.5 sigma / sqrt(n)).
+    assert np.all(np.abs(long_.mean(axis=1)) < 4.5 / math.sqrt(5000))
+    assert np.all(np.abs(long_.std(axis=1) - 1) < 0.05)
+
+
+def test_sensor_noise_independent_of_the_duration(steps, tmp_path):
+    """bench-steps cut to 0.2 s reads the same (noisy) pressures as the full 0.6 s run over
+    its 200 samples."""
+    text = _resource_text("bench-steps.toml").replace("duration = 0.6", "duration = 0.2")
+    text = text.replace("sse_window = [0.55, 0.6]", "sse_window = [0.15, 0.2]")
+    path = tmp_path / "bench-steps-short.toml"
+    path.write_text(text)
+    short = run(path)
+    n = len(short.trajectory["t"])
+    assert n == 200
+    for name in ("p1_m", "p2_m", "x", "p1", "p2", "mode1", "mode2"):
+        np.testing.assert_array_equal(short.trajectory[name], steps.trajectory[name][:n],
+                                      err_msg=name)
+
+
+def _resource_text(name):
+    from importlib import resources
+
+    return resources.files("pneumodel.scenarios").joinpath("bench").joinpath(name).read_text()
+
+
 def test_noise_seed(steps):
     again = run("bench-steps")
     for name, values in steps.trajectory.items():
@@ -305,32 +499,32 @@ def _dec(x: float) -> Fraction:
 
 
 def reference_openings(commands, sample_time, bench):
-    """Opening at every sample start from the commands (held over each sample): the delayed
-    signal switches on at t_rise + d_on and off at t_fall + d_off, the opening moves at
-    +1/t_open or -1/t_close limited to [0, 1] (exact rational arithmetic)."""
+    """Opening at every sample start from the commands (held over each sample, off before
+    t = 0), exact rational arithmetic. The delayed command y(t) is the window rule: on iff
+    the command was on throughout [t - d_on, t - d_off] (d_on >= d_off) or at some time of
+    [t - d_off, t - d_on] (d_on < d_off); it can change only where a window end crosses a
+    sample boundary (t = k T_s + d_on or k T_s + d_off) and is evaluated by the rule between
+    those instants. The opening moves at +1/t_open or -1/t_close, limited to [0, 1]."""
     ts, d_on, d_off = _dec(sample_time), _dec(bench.dead_time_on), _dec(bench.dead_time_off)
     rates = {1: 1 / _dec(bench.stroke_time_open), 0: -1 / _dec(bench.stroke_time_close)}
-    events, prev = [], 0
-    for k, c in enumerate(commands):
-        if c != prev:
-            events.append((k * ts + (d_on if c else d_off), k, int(c)))
-        prev = c
-    events.sort()
-    starts, levels, a0 = [Fraction(0)], [0], [Fraction(0)]
+    commands = [int(c) for c in commands]
+    n = len(commands)
 
-    def advance(a, level, dt):
-        return min(Fraction(1), max(Fraction(0), a + rates[level] * dt))
+    def level(t):
+        first = math.floor((t - max(d_on, d_off)) / ts)
+        last = math.floor((t - min(d_on, d_off)) / ts)
+        seen = [commands[k] if k >= 0 else 0 for k in range(first, last + 1)]
+        return int(all(seen) if d_on >= d_off else any(seen))
 
-    for t_e, _, level in events:
-        a0.append(advance(a0[-1], levels[-1], t_e - starts[-1]))
-        starts.append(t_e)
-        levels.append(level)
-    out = np.empty(len(commands))
-    for k in range(len(commands)):
-        t = k * ts
-        i = bisect.bisect_right(starts, t) - 1
-        out[k] = float(advance(a0[i], levels[i], t - starts[i]))
-    return out
+    starts = [k * ts for k in range(n)]
+    cuts = sorted({*starts, *(k * ts + d for k in range(n) for d in (d_on, d_off)
+                              if k * ts + d < n * ts)})
+    a, out = Fraction(0), {}
+    for lo, hi in zip(cuts, [*cuts[1:], n * ts]):
+        if lo % ts == 0:  # a sample start
+            out[lo] = a
+        a = min(Fraction(1), max(Fraction(0), a + rates[level((lo + hi) / 2)] * (hi - lo)))
+    return np.array([float(out[t]) for t in starts])
 
 
 def _commands(tr):
@@ -351,6 +545,41 @@ def test_valve_openings_follow_commands(steps, scenario):
         assert err.max() <= 1e-12, (j, int(np.argmax(err)), a[np.argmax(err)],
                                     want[np.argmax(err)])
         assert np.any(a == 1.0) and np.any((a > 0) & (a < 1)), j  # full and partial strokes
+
+
+def _runs(cmd):
+    """(level, first sample, length) of every run of equal commands."""
+    edges = np.flatnonzero(np.diff(cmd)) + 1
+    first = np.r_[0, edges]
+    return [(int(cmd[f]), int(f), int(n)) for f, n in zip(first, np.diff(np.r_[first, cmd.size]))]
+
+
+@pytest.mark.parametrize("d_on, d_off", [(1.7e-3, 0.45e-3), (0.45e-3, 1.7e-3)])
+def test_valve_openings_swallow_short_pulses(d_on, d_off):
+    """bench-contact with |d_on - d_off| = 1.25 ms > T_s: the relay's one-sample pulses (on
+    pulses with the slower opening, off pulses with the slower closing) never reach the valve;
+    the openings follow the window-rule reference at every sample."""
+    bench = dataclasses.replace(BENCH, dead_time_on=d_on, dead_time_off=d_off)
+    result = run("bench-contact", params={"dead_time_on": d_on, "dead_time_off": d_off})
+    tr = result.trajectory
+    swallowed = 0
+    short = 1 if d_on > d_off else 0  # the level of the pulses a valve swallows
+    for j, cmd in enumerate(_commands(tr), start=1):
+        cmd = cmd.astype(int)
+        a = tr[f"a{j}"]
+        want = reference_openings(cmd, TS, bench)
+        err = np.abs(a - want)
+        assert err.max() <= 1e-12, (j, int(np.argmax(err)), a[np.argmax(err)],
+                                    want[np.argmax(err)])
+        runs = _runs(cmd)
+        for before, (level, first, n), after in zip(runs, runs[1:], runs[2:]):
+            if level == short and n * TS < abs(d_on - d_off) and before[2] >= 8:
+                # The valve, at rest at the held level, stays there until the command
+                # leaves it again (the dead time after the next edge).
+                end = after[1] + after[2] + 1
+                assert np.all(a[first:end] == 1 - short), (j, first, a[first:end])
+                swallowed += 1
+    assert swallowed >= 1
 
 
 def test_first_opening_of_v1(steps):
@@ -398,7 +627,9 @@ def test_supply_air(steps):
         assert ok, f"supply mass decreased at sample {k} without back-flow"
     # Only V1 and V3 draw from the supply: with both shut over a sample, nothing is drawn.
     c = bench_constants(PAR, BENCH, TS)
-    assert c["n_on"] == c["n_off"]  # no pulse opens and closes a valve within one sample
+    # Both dead times within the same sample (n_slow = n_fast = 0, |d_on - d_off| < T_s): no
+    # pulse opens and closes a valve within one sample.
+    assert c["n_slow"] == c["n_fast"] and abs(BENCH.dead_time_on - BENCH.dead_time_off) < TS
     shut = ((tr["a1"] == 0) & (a_next[1] == 0) & (tr["a3"] == 0) & (a_next[3] == 0))
     assert shut.sum() > 10
     assert np.all(dm[shut] == 0.0)

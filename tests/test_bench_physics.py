@@ -10,8 +10,11 @@ Tolerances:
 * identities that hold by construction (antisymmetry, zero at equal pressures, oddness) are
   checked exactly;
 * closed-form values (choked and subsonic flow, friction) to 1e-12 relative;
-* the valve openings, which are piecewise linear in time, against an event-based reference in
-  exact rational arithmetic to 1e-12 (absolute, on the opening fraction in [0, 1]);
+* the valve openings, which are piecewise linear in time, against a reference built on the
+  dead-time window rule (the delayed command is on iff the command was on throughout, or at
+  some time of, the window between the two dead times back) in exact rational arithmetic, to
+  1e-12 (absolute, on the opening fraction in [0, 1]); the delayed command on every piece of
+  every sample exactly;
 * the ETDRK4 coefficient functions against 50-digit mpmath to 1e-12 relative (the closed forms
   lose up to ~24 eps / R^3 just above the series radius R = 0.2, i.e. 7e-13).
 """
@@ -274,11 +277,11 @@ class ValveProgram:
         values = _values(PAR, bench, sample_time)
         self.c = sp.Symbol("c_cmd", real=True)
         self.buf = [sp.Symbol(f"buf_{i}", real=True) for i in range(1, self.taps + 1)]
-        self.y0, self.a0 = sp.Symbol("y_level", real=True), sp.Symbol("a_open", real=True)
+        self.a0 = sp.Symbol("a_open", real=True)
         prog = Program()
-        profiles, levels, buffers, openings = BN.valve_sample(
-            prog, [self.c], [self.buf], [self.y0], [self.a0])
-        self.outputs = [*profiles[0], levels[0], *buffers[0], openings[0]]
+        profiles, buffers, openings = BN.valve_sample(prog, [self.c], [self.buf], [self.a0])
+        assert len(profiles[0]) == 6 and len(buffers[0]) == self.taps
+        self.outputs = [*profiles[0], *buffers[0], openings[0]]
         self.steps = []
         for sym, expr in prog.assignments:
             e = expr.subs({k: v for k, v in values.items() if k in expr.free_symbols})
@@ -289,30 +292,43 @@ class ValveProgram:
         t = sp.Symbol("t", real=True)
         self.opening = _lambdify(BN.opening_at(t, *prof), [t, *prof], values, modules="numpy")
         self.constants = bench_constants(PAR, bench, sample_time)
+        tau1, tau2 = self.constants["tau_first"], self.constants["tau_second"]
+        assert 0 <= tau1 <= tau2 <= sample_time
+        #: The three pieces of a sample on which the delayed command is constant.
+        self.pieces = ((0.0, tau1), (tau1, tau2), (tau2, sample_time))
 
-    def step(self, c, buf, y, a):
-        env = {self.c: c, self.y0: y, self.a0: a, **dict(zip(self.buf, buf))}
+    def step(self, c, buf, a):
+        env = {self.c: c, self.a0: a, **dict(zip(self.buf, buf))}
         for sym, args, fn in self.steps:
             env[sym] = fn(*(env[x] for x in args))
         out = [float(env[o]) for o in self.outputs]
-        profile, y_next = out[:6], out[6]
-        buf_next, a_next = out[7:7 + len(buf)], out[7 + len(buf)]
-        return profile, y_next, buf_next, a_next
+        profile, buf_next, a_next = out[:6], out[6:6 + len(buf)], out[6 + len(buf)]
+        return profile, buf_next, a_next
 
     def run(self, commands, points_per_sample: int = 16):
-        """Drive the valve sample by sample; return (t, a(t)) on a grid including the event
-        offsets, and the sample-end openings and levels."""
-        buf, y, a = [0.0] * self.taps, 0.0, 0.0
+        """Drive the valve sample by sample from a = 0 and an empty (all off) buffer.
+
+        Returns (t, a(t)) on a grid including the event offsets, the sample-end openings,
+        the delayed command on each of the three pieces of every sample (from the sign of
+        the piece's rate: +1/t_open on, -1/t_close off), and the grid of one sample."""
+        buf, a = [0.0] * self.taps, 0.0
         tau = sorted({self.constants["tau_first"], self.constants["tau_second"]})
         grid = np.unique(np.r_[np.arange(points_per_sample) * self.ts / points_per_sample,
                                [q for q in tau if q < self.ts]])
         ts, values, ends, levels = [], [], [], []
         for k, c in enumerate(commands):
-            profile, y, buf, a = self.step(float(c), buf, y, a)
+            previous = list(buf)
+            profile, buf, a = self.step(float(c), buf, a)
+            assert buf == [float(c), *previous[:-1]]  # the buffer shifts by one sample
+            rates = profile[1::2]
+            # (lambdify prints the substituted constants to 15 digits: 1e-14 relative)
+            assert all(r == pytest.approx(self.constants["rate_open"], rel=1e-12) if r > 0
+                       else r == pytest.approx(-self.constants["rate_close"], rel=1e-12)
+                       for r in rates)
             ts.append(k * self.ts + grid)
             values.append(np.broadcast_to(self.opening(grid, *profile), grid.shape))
             ends.append(a)
-            levels.append(y)
+            levels.append([int(r > 0) for r in rates])
         return (np.concatenate(ts), np.concatenate(values), np.array(ends), np.array(levels),
                 grid)
 
@@ -327,35 +343,48 @@ def _bin(x: float) -> Fraction:
     return Fraction(float(x))
 
 
-class EventReference:
-    """The ramp valve behind a delayed command, from the events, in exact arithmetic.
+class WindowReference:
+    """The ramp valve behind a delayed command, from the window rule, in exact arithmetic.
 
-    The command c_k is held on [k T_s, (k+1) T_s), c_{-1} = 0. The delayed signal switches on
-    at t_rise + d_on and off at t_fall + d_off (in time order; at equal times the event of the
-    older command first); the opening moves at +1/t_open while it is on and -1/t_close while
-    it is off, limited to [0, 1]."""
+    The command c_k is held on [k T_s, (k+1) T_s), and off before t = 0 (the initial buffer);
+    after the last sample it stays at the last command. With the opening delay d_on and the
+    closing delay d_off the delayed command y(t) is on iff c was on throughout the window
+    [t - d_on, t - d_off] (d_on >= d_off), or at some time of [t - d_off, t - d_on]
+    (d_on < d_off). The window's ends cross a sample boundary only at t = k T_s + d_on or
+    k T_s + d_off: between consecutive such instants y is constant, and is evaluated here by
+    the rule itself at the midpoint (the commands of every sample the window touches). The
+    opening moves at +1/t_open while y is on and -1/t_close while it is off, limited to
+    [0, 1]."""
 
     def __init__(self, commands, sample_time, bench):
-        ts = _dec(sample_time)
-        d_on, d_off = _dec(bench.dead_time_on), _dec(bench.dead_time_off)
+        self.commands = [int(c) for c in commands]
+        self.ts = ts = _dec(sample_time)
+        self.d_on, self.d_off = _dec(bench.dead_time_on), _dec(bench.dead_time_off)
         self.r_open, self.r_close = 1 / _dec(bench.stroke_time_open), \
             1 / _dec(bench.stroke_time_close)
-        events = []
-        prev = 0
-        for k, c in enumerate(commands):
-            if c and not prev:
-                events.append((k * ts + d_on, k, 1))
-            elif prev and not c:
-                events.append((k * ts + d_off, k, 0))
-            prev = c
-        events.sort()
-        # Segments: (start time, level, opening at start).
+        n = len(self.commands)
+        cuts = sorted({Fraction(0), *(t for k in range(n + 1)
+                                      for t in (k * ts + self.d_on, k * ts + self.d_off))})
+        # Segments of constant y: (start time, level, opening at start), from y = 0 before
+        # t = 0 (a segment of zero length when y is on from t = 0, d_on = 0).
         self.starts, self.levels, self.a_start = [Fraction(0)], [0], [Fraction(0)]
-        for t_e, _, level in events:
-            a = self._advance(self.a_start[-1], self.levels[-1], t_e - self.starts[-1])
-            self.starts.append(t_e)
-            self.levels.append(level)
-            self.a_start.append(a)
+        for lo, hi in zip(cuts, [*cuts[1:], cuts[-1] + ts]):
+            level = self.level((lo + hi) / 2)
+            if level != self.levels[-1]:
+                self.a_start.append(self._advance(self.a_start[-1], self.levels[-1],
+                                                  lo - self.starts[-1]))
+                self.starts.append(lo)
+                self.levels.append(level)
+
+    def command(self, k: int) -> int:
+        return 0 if k < 0 else self.commands[min(k, len(self.commands) - 1)]
+
+    def level(self, t: Fraction) -> int:
+        """The window rule at a time t that is not a switching instant."""
+        first = math.floor((t - max(self.d_on, self.d_off)) / self.ts)
+        last = math.floor((t - min(self.d_on, self.d_off)) / self.ts)
+        seen = [self.command(k) for k in range(first, last + 1)]
+        return int(all(seen) if self.d_on >= self.d_off else any(seen))
 
     def _advance(self, a, level, dt):
         a = a + (self.r_open if level else -self.r_close) * dt
@@ -366,10 +395,9 @@ class EventReference:
         i = bisect.bisect_right(self.starts, t) - 1
         return float(self._advance(self.a_start[i], self.levels[i], t - self.starts[i]))
 
-    def level_before(self, t: Fraction) -> int:
-        """The delayed signal just before t."""
-        i = bisect.bisect_left(self.starts, t) - 1
-        return self.levels[i]
+    def switches(self) -> int:
+        """How many times the delayed command changes."""
+        return len(self.levels) - 1
 
 
 def _bench(**kw):
@@ -379,7 +407,7 @@ def _bench(**kw):
 def _check_against_reference(bench, sample_time, commands):
     prog = ValveProgram(bench, sample_time)
     t, a, ends, levels, grid = prog.run(commands)
-    ref = EventReference(commands, sample_time, bench)
+    ref = WindowReference(commands, sample_time, bench)
     ts = _dec(sample_time)
     n = len(grid)
     expected = np.array([ref.opening(k * ts + _bin(g)) for k in range(len(commands))
@@ -390,10 +418,17 @@ def _check_against_reference(bench, sample_time, commands):
                              f"(sample {i // n})")
     end_ref = np.array([ref.opening((k + 1) * ts) for k in range(len(commands))])
     assert np.max(np.abs(ends - end_ref)) <= 1e-12
-    lev_ref = np.array([ref.level_before((k + 1) * ts) for k in range(len(commands))])
-    np.testing.assert_array_equal(levels, lev_ref)
+    # The delayed command on every piece of every sample (pieces shorter than 1e-15 s, where
+    # the decimal dead times and the binary offsets tau disagree by round-off, are skipped:
+    # they move the opening by < 1e-12).
+    for k in range(len(commands)):
+        for (lo, hi), level in zip(prog.pieces, levels[k]):
+            if hi - lo > 1e-15:
+                want = ref.level(k * ts + (_bin(lo) + _bin(hi)) / 2)
+                assert level == want, (f"sample {k}, piece [{lo:.4g}, {hi:.4g}) s: delayed "
+                                       f"command {level}, window rule {want}")
     assert np.all((a >= 0) & (a <= 1)) and np.all((ends >= 0) & (ends <= 1))
-    return t, a, ends
+    return t, a, ends, ref
 
 
 def _pulses(*pieces):
@@ -401,6 +436,52 @@ def _pulses(*pieces):
     for level, n in pieces:
         out += [level] * n
     return out
+
+
+@pytest.mark.parametrize("ts, d_on, d_off, want", [
+    # n_slow, n_fast, tau_slow, tau_fast, on_slower, tau_first, tau_second
+    (1e-3, 0.7e-3, 0.8e-3, (0, 0, 0.8e-3, 0.7e-3, 0, 0.7e-3, 0.8e-3)),  # the preset
+    (0.3e-3, 1.7e-3, 0.45e-3, (5, 1, 0.2e-3, 0.15e-3, 1, 0.15e-3, 0.2e-3)),
+    (0.3e-3, 0.45e-3, 1.7e-3, (5, 1, 0.2e-3, 0.15e-3, 0, 0.15e-3, 0.2e-3)),
+    (1e-3, 0.0, 2e-3, (2, 0, 0.0, 0.0, 0, 0.0, 0.0)),
+    (1e-3, 1.1e-3, 0.1e-3, (1, 0, 1e-4, 1e-4, 1, 1e-4, 1e-4)),
+])
+def test_dead_time_constants(ts, d_on, d_off, want):
+    """The per-run dead-time constants: whole samples and offsets of the slower and the
+    faster dead time, which one is the opening's, and the sorted offsets."""
+    names = ("n_slow", "n_fast", "tau_slow", "tau_fast", "on_slower", "tau_first",
+             "tau_second")
+    derived = {s.name for s in BN.BENCH_DERIVED_DEFINITIONS}
+    assert set(names) <= derived and not derived & {"n_on", "n_off", "tau_on", "tau_off",
+                                                    "on_first"}
+    c = bench_constants(PAR, _bench(dead_time_on=d_on, dead_time_off=d_off), ts)
+    for name, value in zip(names, want):
+        assert c[name] == pytest.approx(value, abs=1e-15), name
+    assert delay_taps(_bench(dead_time_on=d_on, dead_time_off=d_off), ts) == want[0] + 1
+
+
+@pytest.mark.parametrize("d_on, d_off", [(0.7e-3, 0.8e-3), (1.7e-3, 0.45e-3),
+                                         (0.45e-3, 1.7e-3), (1.1e-3, 0.1e-3), (0.0, 2e-3)])
+def test_window_reference_against_a_fine_grid(d_on, d_off):
+    """The reference's delayed command against the window rule evaluated by brute force:
+    y(t) = all (or any) of c(s) for s on a fine grid of [t - d_on, t - d_off] (or
+    [t - d_off, t - d_on]), at times 1e-8 s or more from any switching instant."""
+    ts = 0.3e-3
+    bench = _bench(dead_time_on=d_on, dead_time_off=d_off)
+    rng = np.random.default_rng(7)
+    commands = (rng.random(60) < 0.5).astype(int)
+    ref = WindowReference(commands, ts, bench)
+    lo_d, hi_d = min(d_on, d_off), max(d_on, d_off)
+    t = np.linspace(0.0, len(commands) * ts, 20001)
+    cuts = np.array([k * ts + d for k in range(len(commands) + 1) for d in (d_on, d_off)])
+    t = t[np.min(np.abs(t[:, None] - cuts[None, :]), axis=1) > 1e-8]
+    s = t[:, None] - np.linspace(hi_d, lo_d, 400)[None, :]  # the window, endpoints included
+    k = np.floor(s / ts).astype(int)
+    c = np.where(k < 0, 0, commands[np.clip(k, 0, len(commands) - 1)])
+    brute = c.all(axis=1) if d_on >= d_off else c.any(axis=1)
+    i = np.searchsorted([float(x) for x in ref.starts], t, side="right") - 1
+    np.testing.assert_array_equal(np.array(ref.levels)[i], brute.astype(int))
+    assert 0 < brute.mean() < 1
 
 
 def test_valve_sequence_at_preset_sample_time():
@@ -412,7 +493,9 @@ def test_valve_sequence_at_preset_sample_time():
                        (1, 1), (0, 5),  # 1 ms pulse: opens 1.1 ms of 1.3 ms, reverses
                        (1, 4), (0, 1), (1, 4),  # closes 0.9 ms, then reopens
                        (0, 1), (1, 1), (0, 1), (1, 1), (0, 6))  # reversals mid-stroke
-    t, a, ends = _check_against_reference(BENCH, TS, commands)
+    t, a, ends, ref = _check_against_reference(BENCH, TS, commands)
+    # Every pulse is longer than |d_on - d_off|: each command edge reaches the valve.
+    assert ref.switches() == sum(x != y for x, y in zip([0, *commands], commands))
     # Spot values by hand: the one-sample pulse at sample 14 opens at 14 T_s + d_on, closes
     # from 15 T_s + d_off (preset: 14.7 ms and 15.8 ms, a = 1.1 / 1.3 at the reversal).
     peak = float(np.max(a[(t > 14 * TS) & (t < 17 * TS)]))
@@ -442,17 +525,33 @@ def test_valve_sequence_at_0p3_ms(d_on, d_off, t_open, t_close, pieces):
     bench = _bench(dead_time_on=d_on, dead_time_off=d_off, stroke_time_open=t_open,
                    stroke_time_close=t_close)
     assert delay_taps(bench, ts) == math.floor(max(d_on, d_off) / ts + 1e-9) + 1
-    _check_against_reference(bench, ts, _pulses(*pieces))
+    commands = _pulses(*pieces)
+    _, _, _, ref = _check_against_reference(bench, ts, commands)
+    # No pulse is shorter than |d_on - d_off|: every command edge reaches the valve.
+    assert ref.switches() == sum(x != y for x, y in zip([0, *commands], commands))
 
 
 def test_valve_dead_times_multiples_of_the_sample_and_tie():
-    """d_on = 0 and d_off = 2 T_s exactly (tau = 0 for both): an off pulse of exactly 2
-    samples gives two events at the same instant, the newer (the rise) wins."""
+    """d_on = 0 and d_off = 2 T_s exactly (tau = 0 for both): an off pulse of exactly
+    d_off - d_on = 2 samples is a zero-length delayed pulse (harmless: the valve stays open);
+    a 3-sample one closes it for one sample."""
     bench = _bench(dead_time_on=0.0, dead_time_off=2e-3)
     commands = _pulses((1, 4), (0, 2), (1, 3), (0, 3), (1, 5), (0, 2), (1, 1), (0, 8))
-    t, a, ends = _check_against_reference(bench, 1e-3, commands)
+    t, a, ends, ref = _check_against_reference(bench, 1e-3, commands)
     # d_on = 0: the opening starts with the command.
     assert ends[0] == pytest.approx(1e-3 / bench.stroke_time_open, abs=1e-12)
+    # The 2-sample off pulse (samples 4-5) never reaches the valve: fully open from 1.3 ms
+    # until the 3-sample one (samples 9-11) is delayed to [11 ms, 12 ms): closes by 1 / 1.6.
+    t_open, t_close = bench.stroke_time_open, bench.stroke_time_close
+    assert np.all(a[(t >= t_open + 1e-12) & (t <= 11e-3)] == 1.0)
+    dip = float(np.min(a[(t > 11e-3) & (t < 16e-3)]))
+    assert dip == pytest.approx(1 - 1e-3 / t_close, abs=1e-12)
+    # The second 2-sample off pulse (17-18) is swallowed too; the last command edge (off
+    # from sample 20) reaches the valve at 22 ms.
+    assert ref.switches() == 4  # on at 0, off at 11 ms, on at 12 ms, off at 22 ms
+    assert ends[20] == pytest.approx(1.0, abs=1e-12)  # a at 21 ms
+    assert ends[21] == pytest.approx(1.0, abs=1e-12)  # a at 22 ms
+    assert ends[22] == pytest.approx(1 - 1e-3 / t_close, abs=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -461,33 +560,76 @@ def test_valve_random_commands(seed):
     (|d_on - d_off| < T_s, so every pulse is longer than the dead-time difference)."""
     rng = np.random.default_rng(seed)
     commands = list((rng.random(120) < 0.5).astype(int))
-    _check_against_reference(BENCH, TS, commands)
+    _, _, _, ref = _check_against_reference(BENCH, TS, commands)
+    assert ref.switches() == sum(x != y for x, y in zip([0, *commands], commands))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "package bug: valve_sample applies the delayed rise and fall independently (last event "
-    "wins), so a pulse shorter than |d_on - d_off| (or one whose two events tie, with the "
-    "tie order decided by the round-off of tau = d - n T_s) leaves the delayed command stuck "
-    "at the pulse's level after the command has returned"))
+@pytest.mark.parametrize("d_on, d_off", [(1.7e-3, 0.45e-3), (0.45e-3, 1.7e-3),
+                                         (1.1e-3, 0.1e-3), (0.1e-3, 1.1e-3)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_valve_random_commands_with_swallowed_pulses(d_on, d_off, seed):
+    """Random commands at T_s = 0.3 ms (and 1 ms) with |d_on - d_off| of several samples
+    (and of exactly one, with the round-off of tau = 1.1e-3 - 1e-3): the pulses shorter than
+    it are swallowed, the longer ones pass shortened by it."""
+    ts = 0.3e-3 if abs(d_on - d_off) > 1e-3 else 1e-3
+    bench = _bench(dead_time_on=d_on, dead_time_off=d_off)
+    rng = np.random.default_rng(seed)
+    # Runs of 1..8 samples, alternating: many shorter and many longer than the difference.
+    commands = _pulses(*[(i % 2, int(n)) for i, n in enumerate(rng.integers(1, 9, 40))])
+    _, _, _, ref = _check_against_reference(bench, ts, commands)
+    edges = sum(x != y for x, y in zip([0, *commands], commands))
+    assert 0 < ref.switches() < edges
+
+
 @pytest.mark.parametrize("ts, d_on, d_off, pulse", [
     (0.3e-3, 1.7e-3, 0.45e-3, 1),  # 0.3 ms on pulse < d_on - d_off = 1.25 ms
     (0.3e-3, 0.45e-3, 1.7e-3, 0),  # 0.3 ms off pulse < d_off - d_on
-    # 1 ms on pulse = d_on - d_off: the two edges tie (a zero-length delayed pulse); the older
-    # (the rise) should go first, but tau_on = 1.1e-3 - 1e-3 = 1.0000000000000005e-4 >
-    # tau_off = 1e-4 puts the fall first.
+    # 1 ms on pulse = d_on - d_off: a zero-length delayed pulse, whatever the round-off of
+    # tau_on = 1.1e-3 - 1e-3 = 1.0000000000000005e-4 against tau_off = 1e-4.
     (1e-3, 1.1e-3, 0.1e-3, 1),
 ], ids=["short-on", "short-off", "tie-roundoff"])
 def test_valve_settles_to_the_held_command(ts, d_on, d_off, pulse):
-    """Whatever the pulse, once the command has been held for longer than the dead times
-    and the stroke, the valve is where the held command puts it."""
+    """A pulse not longer than |d_on - d_off| never reaches the valve: once the valve is
+    where the held command puts it, it stays there through the pulse."""
     bench = _bench(dead_time_on=d_on, dead_time_off=d_off)
     held = 1 - pulse
     commands = _pulses((held, 10), (pulse, 1), (held, 30))
     prog = ValveProgram(bench, ts)
-    _, _, ends, _, _ = prog.run(commands)
-    settle = math.ceil((max(d_on, d_off) + max(bench.stroke_time_open,
-                                                bench.stroke_time_close)) / ts) + 1
-    assert ends[10 + 1 + settle:] == pytest.approx(float(held), abs=1e-12)
+    t, a, ends, levels, _ = prog.run(commands)
+    stroke = bench.stroke_time_open if held else bench.stroke_time_close
+    settled = (d_on if held else d_off) + stroke  # the held command reached from a = 0
+    assert settled < 10 * ts
+    assert ends[9:] == pytest.approx(float(held), abs=1e-12)
+    after = t >= settled + 1e-12
+    assert np.all(np.abs(a[after] - held) <= 1e-12), float(np.max(np.abs(a[after] - held)))
+    # The delayed command itself never shows the pulse (pieces longer than round-off).
+    long_ = [i for i, (lo, hi) in enumerate(prog.pieces) if hi - lo > 1e-15]
+    assert np.all(levels[5:, long_] == held)
+    _check_against_reference(bench, ts, commands)
+
+
+@pytest.mark.parametrize("ts, d_on, d_off, pulse, n", [
+    (0.3e-3, 1.7e-3, 0.45e-3, 1, 5),  # 1.5 ms on pulse > 1.25 ms: open for 0.25 ms
+    (0.3e-3, 0.45e-3, 1.7e-3, 0, 5),  # 1.5 ms off pulse: closed for 0.25 ms
+    (1e-3, 1.1e-3, 0.1e-3, 1, 2),  # 2 ms on pulse > 1 ms: open for 1 ms
+])
+def test_valve_pulse_longer_than_the_dead_time_difference_passes_shortened(
+        ts, d_on, d_off, pulse, n):
+    """One sample more than in the test above: the pulse reaches the valve, shortened by
+    |d_on - d_off| (the valve moves for n T_s - |d_on - d_off| and reverses)."""
+    bench = _bench(dead_time_on=d_on, dead_time_off=d_off)
+    held = 1 - pulse
+    commands = _pulses((held, 10), (pulse, n), (held, 30))
+    t, a, _, ref = _check_against_reference(bench, ts, commands)
+    moving = n * ts - abs(d_on - d_off)
+    window = t > 10 * ts
+    if pulse:
+        assert float(np.max(a[window])) == pytest.approx(moving / bench.stroke_time_open,
+                                                         abs=1e-12)
+    else:
+        assert float(np.min(a[window])) == pytest.approx(
+            1 - moving / bench.stroke_time_close, abs=1e-12)
+    assert ref.switches() == (3 if held else 2)
 
 
 # ---------------------------------------------------------------------------------------------

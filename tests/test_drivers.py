@@ -241,13 +241,14 @@ def test_hysteresis_off_above_on_is_the_relay():
 
 
 def _dwell_allowed(changes, held, on_now, t_on, t_off):
-    """Whether each valve's desired change is allowed by its held samples."""
-    return [not change or held_v * TS >= (t_on if is_on else t_off) - TS / 2
+    """Whether each valve's desired change is allowed by its held samples: (j - k) T_s >= t_min
+    (a relative 1e-9 absorbs the round-off of held T_s)."""
+    return [not change or held_v * TS >= (t_on if is_on else t_off) * (1 - 1e-9)
             for change, held_v, is_on in zip(changes, held, on_now)]
 
 
 @settings(max_examples=EXAMPLES, deadline=None)
-@given(n_on=st.integers(0, 6), n_off=st.integers(0, 6), short=st.sampled_from([0.0, 0.4]),
+@given(n_on=st.integers(0, 6), n_off=st.integers(0, 6), short=st.sampled_from([0.0, 0.4, 0.7]),
        delta=st.sampled_from([0.0, 2e-4]), data=st.data())
 def test_min_dwell_intervals_and_relay(n_on, n_off, short, delta, data):
     """Every on/off interval of every valve (except the first and the unfinished last) lasts
@@ -328,7 +329,7 @@ def _pwm_expected(u0, n, n_min, u_full, delta):
 
 @settings(max_examples=EXAMPLES, deadline=None)
 @given(n=st.integers(1, 12), data=st.data(), delta=st.sampled_from([0.0, 5e-5]),
-       shift=st.sampled_from([0.0, 0.3]))
+       shift=st.sampled_from([0.0, 0.3, 0.7]))
 def test_pwm_pulses(n, data, delta, shift):
     """Per period: direction and duty latched at its first sample, round(duty N) samples on,
     short pulses dropped and short gaps filled; every interval >= the minimum pulse."""
@@ -339,8 +340,8 @@ def test_pwm_pulses(n, data, delta, shift):
                             max_size=n * periods))
     u2 = data.draw(st.lists(st.floats(-1.5e-3, 1.5e-3), min_size=n * periods,
                             max_size=n * periods))
-    t_min = max(n_min - shift, 0.0) * TS  # a non-multiple rounds up to n_min samples
-    law = LAWS["pwm"].using({"pwm_period": (n + shift * 0.5) * TS, "pwm_full_flow": u_full,
+    t_min = max(n_min - shift, 0.0) * TS  # a non-multiple is rounded up to n_min samples
+    law = LAWS["pwm"].using({"pwm_period": (n + shift / 2) * TS, "pwm_full_flow": u_full,
                       "pwm_threshold": delta, "pwm_pulse_min": t_min})
     assert law.constants == {"pwm_samples": n, "pwm_min_samples": n_min}
     modes, states = law.run(u1, u2)
@@ -440,11 +441,13 @@ def test_seven_modes_are_seven():
 
 # --- closed loop on the thesis plant ------------------------------------------------------------
 
-#: Driver gains for the thesis plant: its valve passes ~2 kg/s, the ADRC's |u| reaches ~15 kg/s.
+#: Driver gains for the thesis plant: its valve passes ~2 kg/s, the thesis-gain ADRC's |u|
+#: reaches 15 kg/s with the relay and far more where a driver delays the valves; PWM's u_full is
+#: set high enough that its duty is often partial.
 CLOSED_LOOP = {
     "hysteresis": {"hyst_on": 0.5, "hyst_off": 0.1},
     "min-dwell": {"dwell_on_min": 1e-3, "dwell_off_min": 1e-3},
-    "pwm": {"pwm_period": 2e-3, "pwm_full_flow": 2.0, "pwm_pulse_min": 3e-4},
+    "pwm": {"pwm_period": 2e-3, "pwm_full_flow": 20.0, "pwm_pulse_min": 3e-4},
     "seven-mode": {"seven_u_ref": 2.0, "seven_s1": 0.05, "seven_s2": 0.5},
 }
 CL_TS = 1e-4

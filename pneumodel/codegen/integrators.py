@@ -7,9 +7,10 @@ stable only for h |lambda| <= 2.785 (:mod:`pneumodel.simulation.stability`). A s
 friction law is stiff the same way in the velocity row.
 
 ``etdrk4`` is the fourth-order exponential time-differencing Runge-Kutta scheme of Cox and
-Matthews (J. Comput. Phys. 176, 2002) with a *diagonal* linear part L = diag(dF_i/dy_i),
-for the stiff rows (velocity and pressures; zero for the others) the stiffer of its values at
-the start and the end of the step, so that a stiff row's linear part is integrated exactly:
+Matthews (J. Comput. Phys. 176, 2002) with a *diagonal* linear part L = diag(dF_i/dy_i) at the
+start of the step for the stiff rows (velocity and pressures; zero for the others), made at
+least as stiff as a caller's bound over the step (``bound``: the bench's laminar-tail slope
+with the valves' largest opening), so that a stiff row's linear part is integrated exactly:
 
 * it is stable for any h |lambda| on the negative real axis (the linear test equation is
   solved exactly, and the pressure relaxes to the port pressure without overshoot);
@@ -127,14 +128,13 @@ def etdrk4_step(f: Callable, t, y: ca.SX, h, stiff_rows: Sequence[int], bound=No
     be unstable: a pressure that reaches the steep laminar tail within the step.)"""
     n = y.shape[0]
     fu = f(t, y)
-    # The linear part is the Jacobian diagonal at the start of the step and at its end (the
-    # state at the start): a forcing that changes within the step (a valve opening at a
-    # dead-time offset) can make a row stiff only later in the step, so the stiffer of the two
-    # is taken. Any fixed L keeps the scheme's order; the stiff one keeps it stable.
-    f_end = f(t + h, y)
+    # The linear part is the Jacobian diagonal at the start of the step, made stiffer where
+    # ``bound`` says the row can be stiffer later in the step (a valve opening at a dead-time
+    # offset, a pressure reaching the flow law's laminar tail). Any fixed L keeps the scheme's
+    # order; a stiff enough one keeps it stable.
     lam = [ca.SX(0)] * n
     for i in stiff_rows:
-        lam[i] = ca.fmin(ca.jacobian(fu[i], y[i]), ca.jacobian(f_end[i], y[i]))
+        lam[i] = ca.jacobian(fu[i], y[i])
         if bound is not None and i in bound:
             lam[i] = ca.fmin(lam[i], bound[i])
     phi, w1, w2, w3 = [], [], [], []

@@ -72,6 +72,15 @@ def meets_targets(run: RunSummary) -> bool:
     return err is None or err <= MAX_HOLD_ERROR_M
 
 
+def targets_cell(run: RunSummary) -> str:
+    """✓ or ✗, and "(switching only)" where no hold is judged (a sine, a wall, a load)."""
+    mark = "✓" if meets_targets(run) else "✗"
+    if run.failure is not None:
+        return mark
+    judged = holds_judged(run.scenario) and max_hold_error(run.metrics) is not None
+    return mark if judged else f"{mark} (switching only)"
+
+
 def _shortest(values) -> float | None:
     known = [v for v in values if v is not None]
     return min(known) if known else None
@@ -155,7 +164,7 @@ def render_bench_report(runs: list[RunSummary], figures: dict[str, Path], out_di
         lines.append(
             f"| {r.gain_set} | {label(r.controller)} | {r.driver} | {r.scenario} | {holds} | "
             f"{settle} | {m['rms_tracking_error_m'] * 1e3:.3f} | {sps} | {dwell} | "
-            f"{m['air_normal_litres']:.2f} | {'✓' if meets_targets(r) else '✗'} |")
+            f"{m['air_normal_litres']:.2f} | {targets_cell(r)} |")
     lines.append("")
     for note in notes or ():
         lines += [f"- {note}"]
@@ -213,28 +222,34 @@ def bench_valve_figure(runs: list[RunSummary], path: Path, scenario: str,
 
 
 def bench_summary_figure(runs: list[RunSummary], path: Path) -> Path | None:
-    """Per scenario: worst valve's on-switches per second against the worst hold error, every
-    run (colour: controller; marker: gain set), with the target box."""
-    ok = [r for r in runs if r.failure is None and max_hold_error(r.metrics) is not None]
+    """The scenarios whose holds are judged (:func:`holds_judged`): each run's worst valve
+    (on-switches per second) against its worst hold (|steady error|), colour by controller,
+    marker by gain set (the preset's gains open, tuned gain sets filled), with the targets."""
+    ok = [r for r in runs if r.failure is None and holds_judged(r.scenario)
+          and max_hold_error(r.metrics) is not None]
     if not ok:
         return None
     sets = list(dict.fromkeys(r.gain_set for r in runs))
-    markers = dict(zip(sets, "osD^v<>"))
+    markers = dict(zip(sets, "osD^v<>p*h"))
+    scenarios = ", ".join(dict.fromkeys(r.scenario for r in ok))
     with plt.rc_context({**STYLE, "savefig.dpi": 130}):
         fig, ax = plt.subplots(figsize=(9.5, 5.0), layout="constrained")
         for r in ok:
             st = line_style(r.controller)
             ax.plot(max(r.metrics["valve_switches_per_second"]),
                     max_hold_error(r.metrics) * 1e3, markers[r.gain_set], ms=7,
-                    color=st["color"], mfc="none" if r.gain_set != sets[-1] else st["color"],
+                    color=st["color"], mfc="none" if r.gain_set == sets[0] else st["color"],
                     label=f"{label(r.controller)} · {r.gain_set}")
-        ax.axvline(MAX_SWITCHES_PER_VALVE, color="0.4", ls=":", lw=1.0)
+        ax.axvline(MAX_SWITCHES_PER_VALVE, color="0.4", ls=":", lw=1.0,
+                   label=f"targets: {MAX_SWITCHES_PER_VALVE:g} /s per valve, "
+                         f"{MAX_HOLD_ERROR_M * 1e3:g} mm")
         ax.axhline(MAX_HOLD_ERROR_M * 1e3, color="0.4", ls=":", lw=1.0)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("worst valve: on-switches per second [1/s]")
-        ax.set_ylabel("worst hold: |steady error| [mm]")
-        ax.set_title("Every run on the bench: target box lower left (dotted)", loc="left")
+        ax.set_xlabel("worst valve of the run: on-switches per second [1/s]")
+        ax.set_ylabel("worst hold of the run: |steady error| [mm]")
+        ax.set_title(f"Runs with judged holds ({scenarios}): the targets are met in the lower "
+                     "left box", loc="left")
         handles, labels = ax.get_legend_handles_labels()
         unique = dict(zip(labels, handles))
         ax.legend(unique.values(), unique.keys(), loc="upper left", bbox_to_anchor=(1.01, 1.0),

@@ -188,8 +188,11 @@ class TuningJob:
         return name
 
     def load_preset(self):
-        """The job's preset (validated)."""
-        return load_preset(self._resolve(self.preset))
+        """The job's preset (validated), with the job's valve driver if it names one."""
+        preset = load_preset(self._resolve(self.preset))
+        if self.driver is not None and self.driver != preset.simulation.driver:
+            preset = preset.with_overrides(self.controller, simulation={"driver": self.driver})
+        return preset
 
     def scenario_objects(self) -> list[Scenario]:
         """The job's scenarios, truncated to the horizon, in job order."""

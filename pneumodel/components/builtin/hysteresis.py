@@ -38,11 +38,11 @@ def _positive_part(ops, r):
 
 def law(d, p, s, ops):
     """Per chamber: open beyond delta_on, keep the open valve while beyond delta_off."""
-    off = ops.clamp(p.hyst_off, 0, p.hyst_on)  # delta_off > delta_on acts as delta_on
     modes, nxt = [], {}
     for i, (u, m) in enumerate(((d.u[0], s.hyst_mode1), (d.u[1], s.hyst_mode2)), start=1):
         r_on = d.let(f"hyst_open{i}", ops.relay(u, p.hyst_on))  # +1/-1: a valve opens
-        r_off = d.let(f"hyst_keep{i}", ops.relay(u, off))  # +1/-1: an open valve may stay
+        # +1/-1: an open valve may stay (a delta_off above delta_on then never keeps one).
+        r_off = d.let(f"hyst_keep{i}", ops.relay(u, p.hyst_off))
         opened = _positive_part(ops, r_on) + _positive_part(ops, -r_on)  # |r_on|
         hold = (_positive_part(ops, m) * _positive_part(ops, r_off)
                 - _positive_part(ops, -m) * _positive_part(ops, -r_off))

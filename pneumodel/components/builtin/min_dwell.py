@@ -14,14 +14,15 @@ Rule (per chamber i, commanded flow u_i [kg/s]):
    whose opening is not goes through 0 (both closed) until the opening is allowed; one whose
    closing is not allowed keeps +1.
 
-Wherever the relay's choice is allowed the output is the relay's: the driver only delays
-switches, it never adds any.
+Wherever the relay's choice is allowed the output is the relay's, and every switch moves a
+valve to the state the relay chooses: the driver delays or skips switches, it adds none.
 
-Why: a real 2/2 solenoid valve needs a few milliseconds to open or close (bench-fast: ~1.5 ms
-of dead time and stroke); a command shorter than that is not executed, or only partly, and
-wears the valve. Enforcing the minimum times in the driver makes the controller's commands
-realisable and bounds the switching: each valve opens at most once per t_on_min + t_off_min,
-i.e. at most 1 / (t_on_min + t_off_min) excitations per second (250 /s at the 2 ms defaults).
+Why: a real 2/2 solenoid valve needs a few milliseconds to open or close (the bench-fast
+preset: 0.7 ms dead time + 1.3 ms stroke to open, 0.8 + 1.6 ms to close); a command shorter
+than that is not executed, or only partly, and wears the valve. Enforcing the minimum times
+in the driver makes the controller's commands realisable and bounds the switching: each valve
+opens at most once per t_on_min + t_off_min, i.e. at most 1 / (t_on_min + t_off_min)
+excitations per second (250 /s at the 2 ms defaults).
 
 Timing is at sample resolution: the rule is evaluated once per controller sample (period T_s)
 and the modes are held until the next sample, so a minimum time is a whole number of samples,

@@ -74,7 +74,7 @@ def law(d, p, s, ops):
         raw = duty * n  # round(raw) = ceil(raw - 1/2) samples for a whole pulse
         keep = ops.step(raw - n_min + _HALF)  # round(raw) >= n_min, else the pulse is dropped
         fill = ops.step(raw - n + n_min - _HALF)  # N - round(raw) < n_min: gap filled
-        latched = keep * raw
+        latched = keep * (fill * n + (1 - fill) * raw)
         on = d.let(f"pwm_len{i}", start * latched + (1 - start) * getattr(s, f"pwm_on{i}"))
         dir_i = d.let(f"pwm_way{i}",
                       start * direction + (1 - start) * getattr(s, f"pwm_dir{i}"))

@@ -58,9 +58,9 @@ def law(d, p, s, ops):
     """One force demand sigma from (u1, u2); hold, one chamber or both by |sigma|."""
     u1, u2 = d.u
     demand = (u1 - u2) / 2  # sigma u_ref [kg/s]
-    s2 = ops.clamp(p.seven_s2, p.seven_s1, p.seven_s2)  # max(s2, s1)
     way = d.let("seven_way", ops.relay(demand, p.seven_u_ref * p.seven_s1))  # sign beyond s1
-    both = d.let("seven_both", ops.relay(demand, p.seven_u_ref * s2) ** 2)  # |sigma| > s2
+    # |sigma| > s2; every mode is a multiple of ``way``, so an s2 below s1 acts as s1.
+    both = d.let("seven_both", ops.relay(demand, p.seven_u_ref * p.seven_s2) ** 2)
     single = way**2 * (1 - both)
     # Chamber 1 serves the direction if its command asks at least as much: way (u1 + u2) >= 0.
     first = d.let("seven_first", 1 - ops.step(-way * (u1 + u2), p.seven_u_ref))

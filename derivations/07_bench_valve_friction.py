@@ -1,0 +1,856 @@
+"""The realistic valve bench: ISO 6358 flow, Stribeck friction, sensor filters, the ETDRK4
+weights of the bench integrator, and the valve dead-time window with its ramp."""
+
+import math
+
+import casadi as ca
+import sympy as sp
+from sympy.core.relational import Relational
+
+from pneumodel.codegen.integrators import (
+    CLOSED_FORMS,
+    SERIES_RADIUS,
+    etd_coefficients,
+    etdrk4_step,
+    rk4_step,
+)
+from pneumodel.derive import (
+    Check,
+    Derivation,
+    check_equal,
+    check_matrix_equal,
+    eq,
+    run_as_script,
+)
+from pneumodel.parameters import load_preset
+from pneumodel.symbolic import bench as BN
+from pneumodel.symbolic import symbols as S
+from pneumodel.symbolic.impedance import desired_force
+from pneumodel.symbolic.plant import chamber_volumes, pressure_rate
+from pneumodel.symbolic.program import Program
+
+P, B, D = S.P, BN.B, BN.BENCH_DERIVED_DEFINITIONS
+b, m, r_lam = B["critical_ratio"], B["subsonic_index"], B["laminar_ratio"]
+C_son = B["sonic_conductance"]
+P_s, P_atm, T = P["p_supply"], P["p_atm"], P["temperature"]
+F_c, F_s, v_s = P["f_coulomb"], B["f_static"], B["v_stribeck"]
+v_reg, v_comp = B["v_friction_smooth"], B["v_compensation"]
+K_lam = BN.iso_coeff * BN.psi_lam / (1 - r_lam)          # slope of the laminar tail [kg/(s Pa)]
+
+r = sp.Symbol("r", positive=True)                      # pressure ratio p_down / p_up
+p = sp.Symbol("p", positive=True)                      # chamber pressure
+u = sp.Symbol("u", positive=True)                      # (r - b)/(1 - b) on the subsonic branch
+eps, gap = sp.symbols("epsilon g", positive=True)      # r_lam = 1 - epsilon, b = r_lam - g
+z, s_ = sp.symbols("z s")
+
+NAMES = {
+    b: "b", m: "m", r_lam: "r_{lam}", C_son: "C", BN.iso_coeff: "k_{iso}",
+    BN.psi_lam: r"\psi_{lam}", P_s: "P_s", P_atm: "P_{atm}", T: "T", F_c: "F_c", F_s: "F_s",
+    v_s: "v_s", v_reg: "v_{reg}", v_comp: "v_{comp}", B["pressure_filter_hz"]: "f_p",
+    B["velocity_filter_hz"]: "f_v", BN.alpha_p: r"\alpha_p", BN.alpha_v: r"\alpha_v",
+    S.T_s: "T_s", S.kRT: "kRT", P["k_gas"]: "k", P["x_inact"]: "x_{inact}", S.A1: "A_1",
+    P["beta"]: r"\beta", eps: r"\varepsilon", BN.tau_first: r"\tau_1",
+    BN.tau_second: r"\tau_2", BN.rate_open: "r_{open}", BN.rate_close: "r_{close}",
+    B["stroke_time_open"]: "t_{open}", B["stroke_time_close"]: "t_{close}",
+}
+
+
+def tex(expr) -> str:
+    return sp.latex(expr, symbol_names=NAMES)
+
+
+def restrict(expr, facts):
+    """``expr`` on a region given by strict inequalities ``facts`` (each ``a > b`` or ``a < b``):
+    every comparison of ``expr`` that a fact decides is replaced by its truth value, so that the
+    package's Piecewise reduces to the branch taken there. Nothing is evaluated numerically."""
+    known = {}
+    for f in facts:
+        hi, lo = (f.lhs, f.rhs) if isinstance(f, sp.StrictGreaterThan) else (f.rhs, f.lhs)
+        for rel in (sp.Gt(hi, lo, evaluate=False), sp.Ge(hi, lo, evaluate=False)):
+            known[rel.canonical] = True
+            known[rel.reversed.canonical] = True
+        for rel in (sp.Lt(hi, lo, evaluate=False), sp.Le(hi, lo, evaluate=False)):
+            known[rel.canonical] = False
+            known[rel.reversed.canonical] = False
+    return expr.xreplace({a: known[a.canonical] for a in expr.atoms(Relational)
+                          if a.canonical in known})
+
+
+def decided(description: str, value) -> Check:
+    """A check that holds when sympy decides ``value`` (a relation or a truth value) is True."""
+    return Check(description, value is True or value == sp.true)
+
+
+# =================================================================================================
+# 1. ISO 6358 flow
+# =================================================================================================
+
+def iso6358_section(md: list[str], checks: list[Check]) -> None:
+    psi = BN.iso6358_psi(r)
+    (choked, c_ch), (subsonic, c_sub), (laminar, _) = psi.args
+    md += [
+        "### 1. ISO 6358 flow",
+        "",
+        "**The law.** ISO 6358-1:2013 characterises a valve by its sonic conductance $C$, its "
+        "critical pressure ratio $b$ and its subsonic index $m$. With $r = p_{down}/p_{up}$ the "
+        "mass flow is $q_m = C \\rho_0 p_{up} \\sqrt{T_0/T}\\,\\psi(r)$, where $\\psi = 1$ "
+        "(choked) for $r \\le b$ and $\\psi = [1 - ((r-b)/(1-b))^2]^m$ (subsonic) above. "
+        "With $u = (r-b)/(1-b)$ the subsonic slope is "
+        "$|\\psi'| = \\frac{2mu}{1-b}(1-u^2)^{m-1}$, infinite at $r = 1$ for $m < 1$: above "
+        "$r_{lam}$ the standard's flow is laminar, and the package continues with the "
+        "straight line to zero flow at $r = 1$, matched in value at $r_{lam}$. "
+        "`iso6358_psi` is",
+        eq(r"\psi(r)", tex(psi)),
+        eq(r"\psi_{lam}", tex(D[BN.psi_lam])),
+        "(`BENCH_DERIVED_DEFINITIONS`), and the branch conditions are tested in this order "
+        f"(${tex(c_ch)}$, then ${tex(c_sub)}$, else the tail).",
+        "",
+        "**Continuity and zero flow at equal pressures.** At $r = b$ the subsonic branch is "
+        f"${tex(subsonic.subs(r, b))}$, the choked value. At $r = r_{{lam}}$ the tail is "
+        "$\\psi_{lam}$, which is by definition the subsonic branch there. At $r = 1$ the whole "
+        "`iso6358_psi` with $r_{lam} = 1 - \\varepsilon$ and $b = r_{lam} - g$ "
+        "($\\varepsilon, g > 0$, i.e. any $b < r_{lam} < 1$, which the parameter validation "
+        "enforces) evaluates by itself to "
+        f"${tex(psi.subs(r, 1).subs({r_lam: 1 - eps, b: 1 - eps - gap}))}$.",
+    ]
+    checks += [
+        check_equal("ISO 6358 psi is continuous at r = b: subsonic branch [1 - ((r-b)/(1-b))^2]^m "
+                    "at r = b equals the choked value 1", subsonic.subs(r, b), choked),
+        check_equal("ISO 6358 psi is continuous at r = r_lam: laminar tail at r_lam (psi_lam "
+                    "from BENCH_DERIVED_DEFINITIONS) equals the subsonic branch there",
+                    laminar.subs(r, r_lam).subs(BN.psi_lam, D[BN.psi_lam]),
+                    subsonic.subs(r, r_lam)),
+        check_equal("iso6358_psi(1) = 0 for every 0 < b < r_lam < 1 (r_lam = 1 - eps, "
+                    "b = r_lam - g; the whole Piecewise)",
+                    psi.subs(r, 1).subs({r_lam: 1 - eps, b: 1 - eps - gap}), 0),
+    ]
+
+    # --- the choked flow and the signed law
+    rho0, T0 = sp.Float(1.185), sp.Float(293.15)
+    q_standard = C_son * rho0 * P_s * sp.sqrt(T0 / T)
+    choked_region = [sp.Gt(P_s, p), sp.Lt(p / P_s, b), sp.Lt(p / P_s, r_lam)]
+    q_pkg = restrict(BN.iso6358_flow(P_s, p), choked_region)
+    pa, pb = sp.symbols("p_a p_b", positive=True)
+    fwd = BN.iso6358_flow(pa, pb)
+    rev = BN.iso6358_flow(pb, pa)
+    md += [
+        "",
+        "**Choked flow.** For $r \\le b$ (here the supply valve into a chamber at $p \\le b P_s$) "
+        "the package's `iso6358_flow` reduces to "
+        f"${tex(q_pkg)}$ with",
+        eq("k_{iso}", tex(D[BN.iso_coeff])),
+        "which is the standard's $C \\rho_0 p_{up}\\sqrt{T_0/T}$ with the ANR reference "
+        "conditions of ISO 8778, $\\rho_0 = 1.185$ kg/m³ and $T_0 = 293.15$ K "
+        "(20 °C, 100 kPa, 65 % relative humidity; `RHO_ANR`, `T_ANR`). The law is "
+        "antisymmetric in the ports, `iso6358_flow(p_b, p_a) = -iso6358_flow(p_a, p_b)` "
+        "(back-flow reverses it), and zero at equal pressures.",
+    ]
+    checks += [
+        Check("ANR reference of ISO 8778: RHO_ANR = 1.185 kg/m^3, T_ANR = 293.15 K",
+              BN.RHO_ANR == 1.185 and BN.T_ANR == 293.15),
+        check_equal("choked flow (p <= b P_s): iso6358_flow(P_s, p) equals the standard's "
+                    "C rho0 P_s sqrt(T0/T) (iso_coeff substituted)",
+                    q_pkg.subs(BN.iso_coeff, D[BN.iso_coeff]), q_standard),
+        check_equal("iso6358_flow is antisymmetric: flow(p_b, p_a) = -flow(p_a, p_b) for p_a > p_b "
+                    "(all ratio branches kept)",
+                    restrict(rev, [sp.Gt(pa, pb)]), -restrict(fwd, [sp.Gt(pa, pb)])),
+        check_equal("iso6358_flow(p, p) = 0 (equal pressures, any b < r_lam < 1)",
+                    restrict(BN.iso6358_flow(p, p), [sp.Lt(b, 1), sp.Lt(r_lam, 1)]), 0),
+    ]
+
+    # --- the laminar tail is affine in the chamber pressure
+    exh_out = restrict(BN.iso6358_flow(p, P_atm), [sp.Gt(p, P_atm), sp.Gt(P_atm / p, r_lam),
+                                                    sp.Gt(P_atm / p, b)])
+    exh_in = restrict(BN.iso6358_flow(p, P_atm), [sp.Lt(p, P_atm), sp.Gt(p / P_atm, r_lam),
+                                                   sp.Gt(p / P_atm, b)])
+    sup_in = restrict(BN.iso6358_flow(P_s, p), [sp.Gt(P_s, p), sp.Gt(p / P_s, r_lam),
+                                                 sp.Gt(p / P_s, b)])
+    sup_out = restrict(BN.iso6358_flow(P_s, p), [sp.Lt(P_s, p), sp.Gt(P_s / p, r_lam),
+                                                  sp.Gt(P_s / p, b)])
+    md += [
+        "",
+        "**The laminar tail is affine in the chamber pressure.** For the exhaust valve "
+        "($p_{up} = p$, $p_{down} = P_{atm}$, $r = P_{atm}/p$) and $P_{atm} < p < "
+        "P_{atm}/r_{lam}$ the package's flow is",
+        eq(r"q_{exh}", tex(exh_out) + " = " + tex(sp.factor(exh_out))),
+        "the factor $p$ of $p_{up}$ cancels the $1/p$ of $r$. For back-flow from the "
+        "atmosphere ($r_{lam} P_{atm} < p < P_{atm}$) the port roles swap and the same line "
+        "results, and likewise for the supply valve ($p_{up} = P_s$, $r = p/P_s$) on both sides "
+        "of $P_s$:",
+        eq(r"q_{exh}", tex(K_lam * (p - P_atm))),
+        eq(r"q_{sup}", tex(K_lam * (P_s - p))),
+        "So within $r > r_{lam}$ each valve is a linear resistor with the same conductance "
+        "$k_{iso}\\psi_{lam}/(1 - r_{lam})$ in magnitude ($+$ for the exhaust valve's flow "
+        "out of the chamber, $-$ for the supply valve's flow into it).",
+    ]
+    checks += [
+        check_equal("laminar tail, exhaust valve, p just above P_atm: iso6358_flow(p, P_atm) = "
+                    "iso_coeff psi_lam/(1 - r_lam) (p - P_atm)", exh_out, K_lam * (p - P_atm)),
+        check_equal("laminar tail, exhaust valve, back-flow p just below P_atm: the same line "
+                    "iso_coeff psi_lam/(1 - r_lam) (p - P_atm)", exh_in, K_lam * (p - P_atm)),
+        check_equal("laminar tail, supply valve, p just below P_s: iso6358_flow(P_s, p) = "
+                    "iso_coeff psi_lam/(1 - r_lam) (P_s - p)", sup_in, K_lam * (P_s - p)),
+        check_equal("laminar tail, supply valve, back-flow p just above P_s: the same line "
+                    "iso_coeff psi_lam/(1 - r_lam) (P_s - p)", sup_out, K_lam * (P_s - p)),
+        check_matrix_equal("tail slopes in the chamber pressure: (d q_exh/dp, d q_sup/dp) = "
+                           "(+1, -1) iso_coeff psi_lam/(1 - r_lam)",
+                           [sp.diff(exh_out, p), sp.diff(sup_in, p)], [K_lam, -K_lam]),
+    ]
+
+    # --- the steepest slope of the law: the tail (m = 1/2)
+    d_sub = sp.diff(subsonic, r)
+    steep = sp.simplify(-d_sub.subs(r, r_lam))                   # |psi'(r_lam)|, psi' < 0 there
+    lam_slope = D[BN.psi_lam] / (1 - r_lam)                       # psi_lam / (1 - r_lam)
+    ratio_m = sp.simplify(steep / lam_slope)
+    u_lam = (r_lam - b) / (1 - b)
+    half = sp.Rational(1, 2)
+    ratio_half = ratio_m.subs(m, half)
+    brief_form = u_lam * (1 - r_lam) / ((1 - b) * (1 - u_lam**2))
+    margin = sp.factor(sp.simplify((half - ratio_half).subs({r_lam: 1 - eps, b: 1 - eps - gap})))
+    U = (r - b) / (1 - b)
+    d2_half = sp.diff(subsonic, r, 2).subs(m, half)
+    exh_margin = sp.simplify(1 - (D[BN.psi_lam] + r_lam * steep) / lam_slope).subs(m, half)
+    md += [
+        "",
+        "**The steepest slope of the law.** `pressure_stiffness_bound` takes the tail's "
+        "conductance as the steepest slope of the flow in the chamber pressure. On the subsonic "
+        "branch, at $r_{lam}$,",
+        eq(r"\left|\frac{d\psi}{dr}\right|_{r_{lam}}", tex(steep)),
+        "and its ratio to the tail's slope $\\psi_{lam}/(1 - r_{lam})$ simplifies, with "
+        "$u = (r_{lam} - b)/(1 - b)$ (so $1 - r_{lam} = (1-b)(1-u)$), to",
+        eq(r"\frac{|\psi'(r_{lam})|\,(1 - r_{lam})}{\psi_{lam}}", tex(ratio_m)
+           + r" = \frac{2 m u}{1 + u}"),
+        "For $m = 1/2$ this is the ratio $\\frac{u(1 - r_{lam})}{(1-b)(1-u^2)} = "
+        "\\frac{u}{1+u}$, and with $r_{lam} = 1 - \\varepsilon$, $b = r_{lam} - g$ "
+        "(every $0 \\le b < r_{lam} < 1$)",
+        eq(r"\frac{1}{2} - \frac{u}{1+u}", tex(margin)),
+        "which sympy decides is positive: the subsonic slope at $r_{lam}$ is less than half the "
+        "tail's, for every $b$ and $r_{lam}$ (it approaches one half as $u \\to 1$). The "
+        "branch is concave (for $m = 1/2$, "
+        f"$\\psi'' = {tex(-(1 - sp.Symbol('u')**2) ** sp.Rational(-3, 2) / (1 - b) ** 2)}$ with "
+        "$u = (r-b)/(1-b)$), so $|\\psi'|$ grows towards $r_{lam}$: the value at $r_{lam}$ is "
+        "the branch's steepest.",
+        "",
+        "In the chamber pressure: the supply valve's flow $k_{iso} P_s \\psi(p/P_s)$ has slope "
+        "$k_{iso}\\psi'(r)$, at most half the tail's. The exhaust valve's "
+        "$k_{iso}\\, p\\, \\psi(P_{atm}/p)$ has slope $k_{iso}(\\psi - r\\psi')$, which grows "
+        "with $r$ ($\\frac{d}{dr}(\\psi - r\\psi') = -r\\psi'' > 0$) and at $r_{lam}$ falls "
+        "short of the tail's $k_{iso}\\psi_{lam}/(1-r_{lam})$ by the fraction",
+        eq(r"1 - \frac{\psi_{lam} + r_{lam}|\psi'(r_{lam})|}{\psi_{lam}/(1 - r_{lam})}",
+           tex(exh_margin) + r" = \frac{r_{lam}}{1 + u} > 0"),
+        "In the choked region the slopes are $k_{iso}$ (exhaust) and 0 (supply), the limits of "
+        "the subsonic ones at $r = b$. Hence, for $m = 1/2$, the tail is the steepest part of "
+        "the law for both valves, and `pressure_stiffness_bound`, "
+        "$-(kRT\\, k_{iso}\\psi_{lam}/(1-r_{lam})\\,(a_{sup} + a_{exh}) + k\\dot V)/V$, is "
+        "the exact Jacobian diagonal $\\partial \\dot p/\\partial p$ of (21) when both valves "
+        "are in their tails, and a lower bound (more negative) everywhere else: the two tails "
+        "cannot be active at one pressure (near $P_s$ the exhaust valve is choked, near "
+        "$P_{atm}$ the supply valve), so the bound overestimates the stiffness by the other "
+        "valve's term, on the safe side for the exponential integrator.",
+    ]
+    numbers = []
+    for b_val in ("0.2", "0.35", "0.5"):
+        value = brief_form.subs({b: sp.Rational(b_val), r_lam: sp.Rational("0.999")})
+        numbers.append((b_val, value))
+    md += [
+        "",
+        "Evaluated at $r_{lam} = 0.999$ (exact rationals, printed as decimals):",
+        "",
+        "| $b$ | $u$ | $\\|\\psi'(r_{lam})\\|\\,(1-r_{lam})/\\psi_{lam}$ |",
+        "|---|---|---|",
+        *[f"| {bv} | {float(u_lam.subs({b: sp.Rational(bv), r_lam: sp.Rational('0.999')})):.6f} "
+          f"| {float(val):.6f} |" for bv, val in numbers],
+    ]
+    checks += [
+        check_equal("m = 1/2: ratio |dpsi/dr|(r_lam) (1 - r_lam)/psi_lam of the package's "
+                    "subsonic branch equals u (1 - r_lam)/((1 - b)(1 - u^2)), u = (r_lam-b)/(1-b)",
+                    ratio_half, brief_form),
+        check_equal("m = 1/2: the same ratio simplifies to u/(1 + u)",
+                    ratio_half, u_lam / (1 + u_lam)),
+        check_equal("any m: the ratio |dpsi/dr|(r_lam) (1 - r_lam)/psi_lam is 2 m u/(1 + u)",
+                    ratio_m, 2 * m * u_lam / (1 + u_lam)),
+        decided("m = 1/2: 1/2 - ratio > 0 for every 0 <= b < r_lam < 1 (sympy decides "
+                "eps/(2(eps + 2g)) > 0; symbolic)", margin.is_positive),
+        decided("m = 1/2, r_lam = 0.999, b = 0.2, 0.35, 0.5: ratio < 1 (evaluated, exact "
+                "rationals)", all(val < 1 for _, val in numbers)),
+        check_equal("m = 1/2: d^2 psi/dr^2 on the subsonic branch = -(1 - u^2)^(-3/2)/(1 - b)^2 "
+                    "< 0 (|dpsi/dr| and psi - r dpsi/dr grow towards r_lam)",
+                    d2_half, -(1 - U**2) ** sp.Rational(-3, 2) / (1 - b) ** 2),
+        check_equal("m = 1/2: exhaust valve's pressure slope at r_lam, iso_coeff (psi_lam + r_lam "
+                    "|psi'|), is below the tail's by the fraction r_lam/(1 + u)",
+                    exh_margin, r_lam / (1 + u_lam)),
+    ]
+
+    # --- pressure_stiffness_bound is the tail's Jacobian diagonal
+    a_s, a_e = sp.symbols("a_sup a_exh", nonnegative=True)
+    x, v = S.x, S.v
+    V1 = chamber_volumes(x)[0]
+    tail_rate = pressure_rate(a_s * sup_in - a_e * exh_out, p, V1, S.A1 * v)
+    bound = restrict(BN.pressure_stiffness_bound(x, v, a_s, a_e, 1),
+                     [sp.Gt(x, 0), sp.Lt(x, P["stroke"])])
+    md += [
+        "",
+        "With the piston inside the stroke the package's bound for chamber 1 is",
+        eq(r"\lambda_{1}", tex(bound)),
+        "and it equals $\\partial/\\partial p$ of the chamber law (21) with both valves' tail "
+        "flows above (checked).",
+    ]
+    checks.append(check_equal(
+        "pressure_stiffness_bound (chamber 1, 0 < x < L) equals d/dp of pressure_rate with the "
+        "supply and exhaust tail flows at openings a_sup, a_exh",
+        sp.diff(tail_rate, p), bound))
+
+    # --- caveat: m > 1
+    rows = []
+    for m_val in (sp.Rational(1, 2), sp.Integer(1), sp.Integer(2)):
+        bv, rl = sp.Rational(35, 100), sp.Rational(999, 1000)
+        slope = (2 * m_val * u / (1 - bv)) * (1 - u**2) ** (m_val - 1)
+        ul = float(u_lam.subs({b: bv, r_lam: rl}))
+        f = sp.lambdify(u, slope, "math")
+        grid = [ul * i / 20000 for i in range(20001)]
+        steepest = max(f(g) for g in grid)
+        tail = float(lam_slope.subs({b: bv, r_lam: rl, m: m_val}))
+        rows.append(f"| {m_val} | {steepest:.4g} | {tail:.4g} | {steepest / tail:.4g} |")
+    md += [
+        "",
+        "*Caveat (evaluated).* The argument needs $m \\le 1$: then $|\\psi'|$ grows on the "
+        "subsonic branch and the ratio $2mu/(1+u) < 1$. For $m > 1$, $|\\psi'| \\propto "
+        "u(1-u^2)^{m-1}$ peaks inside the branch (at $u^2 = 1/(2m-1)$) and the tail, "
+        "$\\propto (1-u_{lam})^{m-1}$, becomes nearly flat. On a grid of 20 001 points in "
+        "$u \\in [0, u_{lam}]$ at $b = 0.35$, $r_{lam} = 0.999$:",
+        "",
+        "| $m$ | steepest subsonic $\\|\\psi'\\|$ | tail $\\psi_{lam}/(1-r_{lam})$ | ratio |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        "The parameter validation accepts any $m > 0$; for $m > 1$ `pressure_stiffness_bound` "
+        "would underestimate the stiffness (ISO 6358 values lie near 0.5; both presets use "
+        "0.5).",
+    ]
+
+
+# =================================================================================================
+# 2. Friction
+# =================================================================================================
+
+def friction_section(md: list[str], checks: list[Check]) -> None:
+    v = sp.Symbol("v", real=True)
+    F = BN.stribeck_friction(v)
+    slope0 = sp.diff(F, v).subs(v, 0)
+    lim_pos, lim_neg = sp.limit(F, v, sp.oo), sp.limit(F, v, -sp.oo)
+    F_comp = BN.friction_compensation(v)
+    common = dict(x=S.x, f_load=sp.Symbol("F_L", real=True), x_d=S.x_d, v_d=S.v_d, a_d=S.a_d)
+    with_comp = desired_force(v=v, friction=BN.friction_compensation, **common)
+    without = desired_force(v=v, friction=lambda _v: 0, **common)
+    prog = Program()
+    state = (S.x, S.v, S.p1, S.p2)
+    BN.bench_rhs(state, sp.symbols("a_1:5", real=True), S.leak1, S.leak2, S.f_ext, prog)
+    net = dict((s.name, e) for s, e in prog.assignments)["net_force"]
+    v_free = next(s for s, _ in prog.assignments if s.name == "v_free")
+    md += [
+        "### 2. Friction",
+        "",
+        "**The law.** `stribeck_friction` is Coulomb friction $F_c$ plus the Stribeck excess "
+        "$F_s - F_c$ decaying over $v_s$, with the sign regularised over $v_{reg}$:",
+        eq("F_f(v)", tex(F)),
+        "The magnitude is even in $v$ and $\\tanh$ is odd, so $F_f$ is odd and $F_f(0) = 0$. "
+        "Near rest it is a steep viscous law, and at speed the Stribeck term dies out:",
+        eq(r"\left.\frac{dF_f}{dv}\right|_{v=0}", tex(slope0)),
+        eq(r"\lim_{v\to\pm\infty} F_f(v)", r"\pm " + tex(lim_pos)),
+        "The piston equation of `bench_rhs` subtracts $F_f + \\beta v$ at the stop-free "
+        "velocity $v_{free}$ (zero against an end stop).",
+        "",
+        "**The compensation.** The impedance module (`desired_force`, with the bench's "
+        "`friction_compensation` passed by `controller_sample`) adds",
+        eq(r"\hat F_f(\hat v)", tex(F_comp.subs(v, sp.Symbol(r"\hat{v}")))),
+        "the same law at the estimated velocity with $v_{comp}$ in place of $v_{reg}$ "
+        "(its slope at rest is $F_s/v_{comp}$, so 1 µm encoder counts do not make a relay of "
+        "it).",
+    ]
+    checks += [
+        check_equal("stribeck_friction is odd: F_f(-v) = -F_f(v)", F.subs(v, -v), -F),
+        check_equal("stribeck_friction(0) = 0", F.subs(v, 0), 0),
+        check_equal("d stribeck_friction/dv at v = 0 equals F_s / v_reg", slope0, F_s / v_reg),
+        check_equal("lim_{v -> +oo} stribeck_friction = F_c and lim_{v -> -oo} = -F_c",
+                    lim_pos - lim_neg, 2 * F_c),
+        check_equal("lim_{v -> +oo} stribeck_friction equals F_c (sympy limit)", lim_pos, F_c),
+        check_equal("friction_compensation(v) is stribeck_friction(v) with v_compensation in "
+                    "place of v_friction_smooth", F_comp, F.subs(v_reg, v_comp)),
+        check_equal("desired_force with friction_compensation minus desired_force without "
+                    "friction equals friction_compensation(v) (added once)",
+                    with_comp - without, F_comp),
+        check_equal("bench_rhs net force: net_force + beta v_free + stribeck_friction(v_free) "
+                    "does not depend on v_free",
+                    sp.diff(net + P["beta"] * v_free + BN.stribeck_friction(v_free), v_free), 0),
+    ]
+
+
+# =================================================================================================
+# 3. Sensor filters
+# =================================================================================================
+
+def sensor_section(md: list[str], checks: list[Check]) -> None:
+    t = sp.Symbol("t", nonnegative=True)
+    f_c = sp.Symbol("f", positive=True)
+    y0, u_k = sp.symbols("y_k u_k", real=True)
+    y = sp.Function("y")
+    ode = sp.Eq(y(t).diff(t), 2 * sp.pi * f_c * (u_k - y(t)))
+    sol = sp.dsolve(ode, y(t), ics={y(0): y0}).rhs
+    y_next = sp.simplify(sol.subs(t, S.T_s))
+    alpha = 1 - sp.exp(-2 * sp.pi * f_c * S.T_s)
+    prog = Program()
+    x_prev, v_prev, p1_prev, p2_prev = sp.symbols("x_prev v_prev p1_prev p2_prev", real=True)
+    BN.sensor_sample(prog, S.x, S.p1, S.p2, BN.noise1, BN.noise2, x_prev, v_prev, p1_prev,
+                     p2_prev)
+    a = {s.name: e for s, e in prog.assignments}
+    sym = {s.name: s for s, _ in prog.assignments}
+    md += [
+        "### 3. Sensor filters",
+        "",
+        "**Exact discretisation.** A first-order lag with cut-off $f$, "
+        "$\\dot y = 2\\pi f\\,(u - y)$, driven by a reading $u_k$ held over one sample "
+        "(zero-order hold), has over $[0, T_s]$ (`sympy.dsolve`, $y(0) = y_k$)",
+        eq("y(t)", tex(sol)),
+        eq("y(T_s)", tex(y_next) + r" = y_k + \alpha\,(u_k - y_k)"),
+        eq(r"\alpha", tex(alpha)),
+        "exactly, for any $f T_s$ (no stability limit, $0 < \\alpha < 1$). The package's "
+        "constants are",
+        eq(r"\alpha_p", tex(D[BN.alpha_p])),
+        eq(r"\alpha_v", tex(D[BN.alpha_v])),
+        "and `sensor_sample` updates",
+        eq(r"p_{i,m}", tex(a["p1_m"].subs(sym["p1_read"], sp.Symbol("p_{i,read}"))
+                             .subs(p1_prev, sp.Symbol("p_{i,f}")))),
+        eq(r"v_m", tex(a["v_m"].subs(sym["v_raw"], sp.Symbol("v_{raw}")))
+           + r", \qquad v_{raw} = \frac{x_m - x_{m,prev}}{T_s}"),
+        "where $p_{i,read}$ is the pressure plus noise quantised to the resolution, and $x_m$ "
+        "the position quantised to the encoder count.",
+        "",
+        "*Timing.* The package applies the recursion with the reading of the current sample: "
+        "$y_k = y_{k-1} + \\alpha(u_k - y_{k-1})$. That is the lag's output at $t_k$ for the "
+        "reading $u_k$ held over the *previous* interval, i.e. the discretised lag without "
+        "the extra sample of delay a causal hold would add ($H(z) = \\alpha z/(z - 1 + "
+        "\\alpha)$ rather than $\\alpha/(z - 1 + \\alpha)$). The filtered difference $v_{raw}$ "
+        "itself is the mean velocity over the last sample (half a sample late).",
+    ]
+    checks += [
+        check_equal("dsolve of y' = 2 pi f (u - y), u held, at t = T_s equals "
+                    "y_k + (1 - exp(-2 pi f T_s)) (u_k - y_k)",
+                    y_next, y0 + alpha * (u_k - y0)),
+        check_matrix_equal("BENCH_DERIVED_DEFINITIONS: alpha_p and alpha_v are "
+                           "1 - exp(-2 pi f T_s) at f = pressure_filter_hz, velocity_filter_hz",
+                           [D[BN.alpha_p], D[BN.alpha_v]],
+                           [alpha.subs(f_c, B["pressure_filter_hz"]),
+                            alpha.subs(f_c, B["velocity_filter_hz"])]),
+        check_equal("sensor_sample p1_m = p1_f + alpha_p (p1_read - p1_f), the exact update",
+                    a["p1_m"], (y0 + BN.alpha_p * (u_k - y0)).subs({y0: p1_prev,
+                                                                    u_k: sym["p1_read"]})),
+        check_equal("sensor_sample p2_m = p2_f + alpha_p (p2_read - p2_f), the exact update",
+                    a["p2_m"], (y0 + BN.alpha_p * (u_k - y0)).subs({y0: p2_prev,
+                                                                    u_k: sym["p2_read"]})),
+        check_matrix_equal("sensor_sample v_m = v_est + alpha_v (v_raw - v_est), the exact "
+                           "update, with v_raw = (x_m - x_prev)/T_s",
+                           [a["v_m"], a["v_raw"]],
+                           [(y0 + BN.alpha_v * (u_k - y0)).subs({y0: v_prev,
+                                                                 u_k: sym["v_raw"]}),
+                            (sym["x_m"] - x_prev) / S.T_s]),
+    ]
+
+
+# =================================================================================================
+# 4. ETDRK4 coefficients
+# =================================================================================================
+
+def etdrk4_transcribed(f, t, y, h, lam, phi_half, w1, w2, w3):
+    """The update of ``etdrk4_step`` for one row, transcribed operation by operation (sympy)."""
+    half = h / 2
+    fu = f(t, y)
+    da = half * phi_half * fu
+    fa = f(t + half, y + da)
+    db = half * phi_half * (fa - lam * da)
+    fb = f(t + half, y + db)
+    dc = da + half * phi_half * (2 * fb - fu - lam * (2 * db - da))
+    fc = f(t + h, y + dc)
+    return y + h * (w1 * fu + 2 * w2 * (fa + fb) + w3 * fc
+                    - lam * (2 * w2 * (da + db) + w3 * dc)), y + da
+
+
+def etdrk4_section(md: list[str], checks: list[Check]) -> None:
+    cf = CLOSED_FORMS
+    phi1 = sp.integrate(sp.exp(z * (1 - s_)), (s_, 0, 1))
+    phi1 = sp.simplify(sp.piecewise_fold(phi1).args[0].expr) if isinstance(
+        phi1, sp.Piecewise) else sp.simplify(phi1)
+    basis = {"f1": (1 - s_) * (1 - 2 * s_), "f2": s_ * (1 - s_), "f3": s_ * (2 * s_ - 1)}
+    weights = {}
+    for name, ell in basis.items():
+        w = sp.integrate(sp.exp(z * (1 - s_)) * ell, (s_, 0, 1))
+        if isinstance(w, sp.Piecewise):
+            w = w.args[0].expr
+        weights[name] = sp.simplify(w)
+    limits = {name: sp.limit(cf[name], z, 0) for name in ("phi1", "f1", "f2", "f3")}
+    md += [
+        "### 4. ETDRK4 coefficients",
+        "",
+        "**Variation of constants.** For a row $\\dot y = \\lambda y + N(t, y)$ with the "
+        "linear part $\\lambda$ taken exactly, one step of length $h$ is "
+        "$y(h) = e^{z} y_0 + h\\int_0^1 e^{z(1-s)} N(sh)\\,ds$, $z = h\\lambda$. With $N$ "
+        "constant the integral is",
+        eq(r"\varphi_1(z) = \int_0^1 e^{z(1-s)}\,ds", tex(phi1)),
+        "Cox and Matthews' final stage replaces $N$ by its quadratic interpolant through "
+        "$s = 0$, $\\tfrac12$, $1$ (stage values $N_u$, $\\tfrac12(N_a + N_b)$, $N_c$); the "
+        "weights are the integrals of the Lagrange basis "
+        "$(1-s)(1-2s)$, $4s(1-s)$, $s(2s-1)$:",
+        eq(r"f_1 = \int_0^1 e^{z(1-s)}(1-s)(1-2s)\,ds", tex(weights["f1"])),
+        eq(r"f_2 = \int_0^1 e^{z(1-s)}s(1-s)\,ds", tex(weights["f2"])),
+        eq(r"f_3 = \int_0^1 e^{z(1-s)}s(2s-1)\,ds", tex(weights["f3"])),
+        "which are `CLOSED_FORMS` (so the update is $h(f_1 N_u + 2f_2(N_a + N_b) + f_3 N_c)$). "
+        "At $z \\to 0$ (classical RK4 weights, the $L = 0$ rows):",
+        eq(r"\lim_{z\to 0}(\varphi_1, f_1, f_2, f_3)",
+           tex(sp.Tuple(*(limits[n] for n in ("phi1", "f1", "f2", "f3"))))),
+        "and since the Lagrange basis sums to one,",
+        eq(r"f_1 + 4 f_2 + f_3", tex(sp.simplify(cf["f1"] + 4 * cf["f2"] + cf["f3"]))
+           + r" = \varphi_1(z)"),
+        "the identity the increment form of `etdrk4_step` relies on (the stage increments "
+        "enter as $N_a = f_a - \\lambda\\, d_a$ etc.; their $\\lambda$ terms cancel only with "
+        "these weights).",
+    ]
+    checks += [
+        check_equal("phi_1(z) = int_0^1 exp(z (1 - s)) ds equals CLOSED_FORMS['phi1']",
+                    phi1, cf["phi1"]),
+        check_equal("f1 = int_0^1 exp(z(1-s)) (1-s)(1-2s) ds equals CLOSED_FORMS['f1']",
+                    weights["f1"], cf["f1"]),
+        check_equal("f2 = int_0^1 exp(z(1-s)) s(1-s) ds equals CLOSED_FORMS['f2']",
+                    weights["f2"], cf["f2"]),
+        check_equal("f3 = int_0^1 exp(z(1-s)) s(2s-1) ds equals CLOSED_FORMS['f3']",
+                    weights["f3"], cf["f3"]),
+        check_matrix_equal("lim_{z->0} of CLOSED_FORMS f1, f2, f3 are 1/6 each and phi1 -> 1",
+                           [limits["f1"], limits["f2"], limits["f3"], limits["phi1"]],
+                           [sp.Rational(1, 6)] * 3 + [1]),
+        check_equal("CLOSED_FORMS: f1 + 4 f2 + f3 = phi1 (symbolic)",
+                    cf["f1"] + 4 * cf["f2"] + cf["f3"], cf["phi1"]),
+    ]
+
+    # --- the linear test equation, and L = 0
+    lam, c, y0, h, t0 = sp.symbols("lambda c y_0 h t_0", real=True)
+    hp = sp.Symbol("h", positive=True)
+    tt = sp.Symbol("t", real=True)
+    yf = sp.Function("y")
+    exact = sp.dsolve(sp.Eq(yf(tt).diff(tt), lam * yf(tt) + c), yf(tt),
+                      ics={yf(0): y0}).rhs.subs(tt, hp)
+    coeff = {k: cf[k].subs(z, hp * lam) for k in ("f1", "f2", "f3")}
+    step, stage_a = etdrk4_transcribed(lambda _t, yy: lam * yy + c, t0, y0, hp, lam,
+                                       cf["phi1"].subs(z, hp * lam / 2), *coeff.values())
+    zz = hp * lam
+    md += [
+        "",
+        "**Linear test equation.** For $\\dot y = \\lambda y + c$ the Jacobian diagonal is "
+        "$\\lambda$ and $N = c$. Transcribing the step of `etdrk4_step` (stages $d_a, d_b, "
+        "d_c$ as increments from $y$, half steps with $\\varphi_1(z/2)$), every "
+        "$f_\\bullet - \\lambda d_\\bullet$ equals $\\lambda y_0 + c$, the first stage is "
+        "exact at $h/2$, and the step is",
+        eq("y_1", r"y_0 + h\,(f_1 + 4f_2 + f_3)(\lambda y_0 + c) = e^{z} y_0 + h\,\varphi_1(z)"
+           r"\,c"),
+        "the exact solution (`dsolve`: $" + tex(sp.simplify(exact)) + "$) for any "
+        "$h\\lambda$: the scheme is stable on the whole negative real axis and a pressure "
+        "relaxes to its port pressure without overshoot. Rows with $\\lambda = 0$ use the "
+        "limits $(1, \\tfrac16, \\tfrac16, \\tfrac16)$, and the same transcription becomes "
+        "the package's classical `rk4_step` for any right-hand side.",
+    ]
+    ff = sp.Function("F")
+    rk4_pkg = rk4_step(lambda tq, yq: ff(tq, yq), t0, y0, h)
+    rk4_etd, _ = etdrk4_transcribed(lambda tq, yq: ff(tq, yq), t0, y0, h, 0, 1,
+                                    sp.Rational(1, 6), sp.Rational(1, 6), sp.Rational(1, 6))
+    checks += [
+        check_equal("ETDRK4 step (transcribed) on y' = lambda y + c equals e^z y0 + h phi1(z) c "
+                    "(CLOSED_FORMS, z = h lambda), the dsolve solution",
+                    step, sp.exp(zz) * y0 + hp * cf["phi1"].subs(z, zz) * c),
+        check_equal("dsolve: y' = lambda y + c, y(0) = y0 gives y(h) = e^z y0 + h phi1(z) c",
+                    exact, sp.exp(zz) * y0 + hp * cf["phi1"].subs(z, zz) * c),
+        check_equal("ETDRK4 first stage y + d_a equals the exact solution at h/2",
+                    stage_a, exact.subs(hp, hp / 2)),
+        check_equal("ETDRK4 with lambda = 0 and weights (1, 1/6, 1/6, 1/6) equals the package's "
+                    "rk4_step for an arbitrary F(t, y)", rk4_etd, rk4_pkg),
+    ]
+
+    # --- evaluated: the package's casadi step and coefficients
+    cases = []
+    worst = 0.0
+    ysym = ca.SX.sym("y", 1)
+    for lam_v, h_v in ((-1e10, 1e-4), (-3e3, 1e-4), (-1.9e3, 1e-4), (-1.0, 1e-4),
+                       (5e2, 1e-4), (2.1e3, 1e-4)):
+        c_v, y_v = 3.0, 2.0
+        out = etdrk4_step(lambda _t, yy, lv=lam_v, cv=c_v: lv * yy + cv, 0.0, ysym, h_v, [0])
+        got = float(ca.Function("one", [ysym], [out])(y_v))
+        zv = lam_v * h_v
+        ref = math.exp(zv) * y_v + h_v * (math.expm1(zv) / zv) * c_v
+        err = abs(got - ref) / abs(ref)
+        worst = max(worst, err)
+        cases.append(zv)
+    coef_err = 0.0
+    for zv in (-1e3, -5.0, -0.25, -0.21, -0.19, -0.1, -1e-3, 1e-3, 0.19, 0.21, 1.0):
+        got = [float(q) for q in etd_coefficients(ca.DM(zv))[1:4]]
+        for name, g in zip(("f1", "f2", "f3"), got):
+            ref = float(sp.N(cf[name].subs(z, sp.Rational(repr(zv))), 30))
+            coef_err = max(coef_err, abs(g - ref) / abs(ref))
+    md += [
+        "",
+        "*Evaluated.* The package's casadi `etdrk4_step` on $\\dot y = \\lambda y + 3$, "
+        f"$y_0 = 2$, at $z = h\\lambda \\in \\{{{', '.join(f'{q:g}' for q in cases)}\\}}$ "
+        f"(both sides of the series radius {SERIES_RADIUS}): largest relative error against "
+        f"$e^z y_0 + h\\varphi_1(z)c$ {worst:.1e}. `etd_coefficients` against the closed forms "
+        "in 30-digit arithmetic at 11 points in $[-1000, 1]$ (series and closed-form "
+        f"branches): largest relative error {coef_err:.1e}.",
+    ]
+    checks += [
+        Check("package etdrk4_step (casadi) solves y' = lambda y + c to relative 1e-12 at "
+              "z = -1e6 .. 0.21 (evaluated)", worst < 1e-12),
+        Check("package etd_coefficients f1, f2, f3 equal CLOSED_FORMS to relative 1e-13 on both "
+              "sides of SERIES_RADIUS (evaluated, 30 digits)", coef_err < 1e-13),
+    ]
+
+
+# =================================================================================================
+# 5. Valve dead time and ramp
+# =================================================================================================
+
+def valve_reference(cmd, d_on, d_off, t_open, t_close, n_grid):
+    """Continuous-time reference (T_s = 1): the window rule on the held command, and the ramp
+    integrated on a grid that contains every switching instant (exact but for rounding)."""
+    d_slow, d_fast = max(d_on, d_off), min(d_on, d_off)
+    held = lambda q: cmd[math.floor(q)] if q >= 0 else 0  # noqa: E731
+
+    def level(t):
+        window = [held(q) for q in range(math.floor(t - d_slow), math.floor(t - d_fast) + 1)]
+        return int(all(window)) if d_on >= d_off else int(any(window))
+
+    dt = 1 / n_grid
+    a, ys, opening = 0.0, [], [0.0]
+    for i in range(len(cmd) * n_grid):
+        y = level((i + 0.5) * dt)
+        ys.append(y)
+        a = min(1.0, max(0.0, a + (1 / t_open if y else -1 / t_close) * dt))
+        opening.append(a)
+    return ys, opening
+
+
+def valve_package(cmd, d_on, d_off, t_open, t_close, n_grid, taps):
+    """The package's sampled valve (valve_sample + opening_at) with T_s = 1."""
+    prog = Program()
+    c = sp.Symbol("c", real=True)
+    buf = list(sp.symbols(f"b1:{taps + 1}", real=True))
+    a0 = sp.Symbol("a0", real=True)
+    profiles, _, next_openings = BN.valve_sample(prog, [c], [buf], [a0])
+    levels = [next(s for s, _ in prog.assignments if s.name == f"y1_{k}") for k in range(3)]
+    consts = [BN.n_slow, BN.n_fast, BN.tau_slow, BN.tau_fast, BN.on_slower, BN.tau_first,
+              BN.tau_second, BN.rate_open, BN.rate_close, S.T_s]
+    values = {B["dead_time_on"]: sp.Rational(d_on), B["dead_time_off"]: sp.Rational(d_off),
+              B["stroke_time_open"]: sp.Rational(t_open),
+              B["stroke_time_close"]: sp.Rational(t_close), S.T_s: 1}
+    const_vals = [float(D[k].subs(values)) for k in consts[:-1]] + [1.0]   # T_s = 1
+    args = [c, *buf, a0, *consts]
+    f_prof = sp.lambdify(args, [prog.inline(q) for q in (*profiles[0], *levels,
+                                                          next_openings[0])], "math")
+    tt = sp.Symbol("t", real=True)
+    f_open = sp.lambdify([tt, *sp.symbols("q0:6"), BN.tau_first, BN.tau_second],
+                         BN.opening_at(tt, *sp.symbols("q0:6")), "math")
+    tau1, tau2 = const_vals[5], const_vals[6]
+    history, a = [0] * taps, 0.0
+    ys, opening = [], [0.0]
+    for ck in cmd:
+        out = f_prof(ck, *history, a, *const_vals)
+        prof, lv, a_end = out[:6], out[6:9], out[9]
+        for i in range(n_grid):
+            theta = (i + 0.5) / n_grid
+            ys.append(round(lv[0] if theta < tau1 else lv[1] if theta < tau2 else lv[2]))
+            if i:
+                opening.append(float(f_open(i / n_grid, *prof, tau1, tau2)))
+        opening.append(float(a_end))
+        history, a = [ck, *history[:-1]], a_end
+    return ys, opening
+
+
+def valve_section(md: list[str], checks: list[Check]) -> None:
+    prog = Program()
+    c = sp.Symbol("c", real=True)
+    buf = list(sp.symbols("b1:5", real=True))
+    a0 = sp.Symbol("a_0", real=True)
+    profiles, _, next_openings = BN.valve_sample(prog, [c], [buf], [a0])
+    a0_, r0, a1, r1, a2, r2 = profiles[0]
+    defs = {s: e for s, e in prog.assignments}
+    t = sp.Symbol("t", real=True)
+    a1_def, a2_def = prog.inline(a1), prog.inline(a2)
+    unsat = [sp.Gt(a0 + r0 * BN.tau_first, 0), sp.Lt(a0 + r0 * BN.tau_first, 1)]
+    at_tau1 = BN.opening_at(BN.tau_first, a0, r0, a1_def, r1, a2_def, r2)
+    at_tau1_sep = restrict(at_tau1, [sp.Lt(BN.tau_first, BN.tau_second), *unsat])
+    at_tau1_eq = restrict(at_tau1.subs(BN.tau_second, BN.tau_first), unsat)
+    pw = BN.opening_at(t, a0, r0, a1, r1, a2, r2)
+    y_sym = sp.Symbol("y", real=True)
+    rate_y = defs[r0].subs(sp.Symbol("y1_0", real=True), y_sym)
+    md += [
+        "### 5. Valve dead time and ramp",
+        "",
+        "**The window rule** (`valve_sample`). With the command $c(s) \\in \\{0, 1\\}$, the "
+        "valve's delayed command is $y(t) = 1$ iff $c = 1$ throughout "
+        "$[t - d_{on}, t - d_{off}]$ when $d_{on} \\ge d_{off}$, or somewhere in "
+        "$[t - d_{off}, t - d_{on}]$ when $d_{on} < d_{off}$.",
+        "",
+        "*Isolated edges, $d_{on} \\ge d_{off}$ (AND).* A rising edge at $s_0$ (off before, on "
+        "after): the window lies in the on-region iff its left end $t - d_{on} \\ge s_0$, so "
+        "the valve is told to open at $s_0 + d_{on}$. A falling edge at $s_1$: the window "
+        "leaves the on-region when its right end passes $s_1$, $t - d_{off} \\ge s_1$, so it "
+        "closes at $s_1 + d_{off}$. *$d_{on} < d_{off}$ (OR)*: the window first touches an "
+        "on-region with its right end, $t - d_{on} = s_0$ (opens at $s_0 + d_{on}$), and "
+        "last touches it with its left end, $t - d_{off} = s_1$ (closes at $s_1 + d_{off}$). "
+        "Equal delays make the window a point, $y(t) = c(t - d)$.",
+        "",
+        "*Short pulses.* An on-pulse $[s_0, s_1)$ of width $w$ with $d_{on} > d_{off}$ holds "
+        "the window (width $d_{on} - d_{off}$) only if $w \\ge d_{on} - d_{off}$; then $y$ is "
+        "on over $[s_0 + d_{on}, s_1 + d_{off})$, i.e. both edge rules hold, and otherwise the "
+        "pulse never reaches the valve. With $d_{off} > d_{on}$ the roles swap: an off-gap "
+        "narrower than $d_{off} - d_{on}$ fits no window, so a closing pulse is swallowed "
+        "(the valve stays open), while an on-pulse is lengthened by $d_{off} - d_{on}$. So the "
+        "pulse that is swallowed is the one whose leading edge has the longer delay: the "
+        "trailing edge's command arrives first, as on a real valve, whatever the order of "
+        "the events.",
+        "",
+        "*Sampled.* With $d = n T_s + \\tau$ ($0 \\le \\tau < T_s$) and $t = t_k + \\theta$, "
+        "$t - d$ lies in the sample $n + 1$ back for $\\theta < \\tau$ and $n$ back for "
+        "$\\theta \\ge \\tau$. The window therefore spans whole buffer taps, from the fast "
+        "delay's tap to the slow delay's, and changes only at $\\tau_1 = \\min$ and "
+        "$\\tau_2 = \\max$ of the two offsets: taps $(n_f + 1, n_s + 1)$ on $[0, \\tau_1)$; "
+        "$(n_f + 1, n_s)$ or $(n_f, n_s + 1)$ on $[\\tau_1, \\tau_2)$, as the slow or the fast "
+        "offset comes first; $(n_f, n_s)$ on $[\\tau_2, T_s)$, which are the three pieces of "
+        "`valve_sample`.",
+        "",
+        "**The ramp.** On each piece the opening moves at",
+        eq("r(y)", tex(rate_y) + r",\quad r_{open} = " + tex(D[BN.rate_open])
+           + r",\ r_{close} = " + tex(D[BN.rate_close])),
+        "limited to $[0, 1]$; `opening_at` is",
+        eq("a(t)", tex(pw)),
+        "with $a_1$, $a_2$ and the next sample's opening from `valve_sample`:",
+        eq("a_1", tex(defs[a1])),
+        eq("a_2", tex(defs[a2])),
+        "At $t = \\tau_1$, with the ramp not saturated on the first piece, `opening_at` gives "
+        f"${tex(at_tau1_sep)}$ (for $\\tau_1 < \\tau_2$) and ${tex(at_tau1_eq)}$ (for "
+        "$\\tau_1 = \\tau_2$): the profile's $a_1 = a_0 + r_0 \\tau_1$. Each piece starts "
+        "where the previous one ends, clamp included, so $a(t)$ is continuous.",
+    ]
+    seg0, seg1, seg2 = (arg.expr for arg in pw.args)
+    checks += [
+        check_matrix_equal("valve rate r(y) = y/t_open - (1 - y)/t_close: +1/t_open when on, "
+                    "-1/t_close when off", [rate_y.subs(y_sym, 1).subs(D),
+                                            rate_y.subs(y_sym, 0).subs(D)],
+                    [1 / B["stroke_time_open"], -1 / B["stroke_time_close"]]),
+        check_equal("opening_at(tau_first) with valve_sample's a1, tau_first < tau_second, ramp "
+                    "unsaturated, equals a0 + r0 tau_first", at_tau1_sep, a0 + r0 * BN.tau_first),
+        check_equal("opening_at(tau_first) with tau_first = tau_second (a2 from valve_sample), "
+                    "ramp unsaturated, equals a0 + r0 tau_first", at_tau1_eq,
+                    a0 + r0 * BN.tau_first),
+        check_equal("opening_at is continuous: first piece at tau_first equals valve_sample's a1 "
+                    "(clamp included)", seg0.subs(t, BN.tau_first), defs[a1]),
+        check_equal("opening_at is continuous: second piece at tau_second equals valve_sample's "
+                    "a2 (clamp included)", seg1.subs(t, BN.tau_second), defs[a2]),
+        check_equal("opening_at at T_s (third piece) equals valve_sample's next opening",
+                    seg2.subs(t, S.T_s), defs[next_openings[0]]),
+    ]
+
+    # --- evaluated: the sampled valve against the continuous rule
+    cmd = [0, 0, 1, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 1, 1, 1, 1, 1, 0, 1, 1, 1, 1, 0, 0, 1, 1, 1,
+           0, 0, 0, 0, 0, 0, 0, 0]
+    n_grid = 400
+    rows, worst_y, worst_a = [], 0, 0.0
+    swallowed = None
+    for d_on, d_off in (("3.25", "1.5"), ("1.5", "3.25"), ("3.75", "1.25"), ("1.25", "3.75"),
+                        ("2.5", "2.5"), ("0.5", "0.75"), ("0", "0.75")):
+        taps = math.floor(max(float(d_on), float(d_off)) + 1e-9) + 1
+        args = (cmd, float(d_on), float(d_off), 1.6, 2.5, n_grid)
+        y_ref, a_ref = valve_reference(*args)
+        y_pkg, a_pkg = valve_package(cmd, d_on, d_off, "1.6", "2.5", n_grid, taps)
+        bad_y = sum(p_ != q_ for p_, q_ in zip(y_ref, y_pkg))
+        err_a = max(abs(p_ - q_) for p_, q_ in zip(a_ref, a_pkg))
+        worst_y, worst_a = max(worst_y, bad_y), max(worst_a, err_a)
+        rows.append(f"| {d_on} | {d_off} | {bad_y} | {err_a:.1e} |")
+        if (d_on, d_off) == ("3.25", "1.5"):
+            swallowed = max(a_pkg[: 7 * n_grid]) == 0.0   # pulse at sample 2 only, next at 7
+    md += [
+        "",
+        "*Evaluated against the continuous rule.* With $T_s = 1$ (time in samples), "
+        "$t_{open} = 1.6$, $t_{close} = 2.5$ and a command sequence with one-sample pulses and "
+        f"gaps ({''.join(map(str, cmd))}), the package's sampled valve (`valve_sample` with the "
+        "per-run constants of `BENCH_DERIVED_DEFINITIONS`, `opening_at`) was compared with "
+        f"the window rule on the held command and the clamped ramp on a grid of {n_grid} "
+        "points per sample:",
+        "",
+        "| $d_{on}$ | $d_{off}$ | grid points where $y$ differs | max $\\|a - a_{ref}\\|$ |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        "With $d_{on} - d_{off} = 1.75$ samples the one-sample on-pulse at sample 2 leaves the "
+        "valve shut, as the rule says.",
+    ]
+    checks += [
+        Check("sampled valve (valve_sample + opening_at) matches the continuous window rule and "
+              "ramp for 7 dead-time pairs (evaluated)", worst_y == 0 and worst_a < 1e-9),
+        Check("a one-sample on-pulse with d_on - d_off = 1.75 T_s never opens the valve "
+              "(evaluated)", bool(swallowed)),
+    ]
+
+
+# =================================================================================================
+# Numbers of the bench-fast preset
+# =================================================================================================
+
+def preset_numbers(md: list[str]) -> None:
+    preset = load_preset("bench-fast")
+    values = {P[k]: sp.Rational(repr(v)) for k, v in preset.parameters.as_dict().items()}
+    values.update({B[k]: sp.Rational(repr(v)) for k, v in preset.bench.as_dict().items()
+                   if k in B})
+    values[S.T_s] = sp.Rational(repr(preset.simulation.sample_time))
+    ev = lambda e: float(e.subs(D).subs(values))  # noqa: E731
+    md += [
+        "",
+        "### Numbers of the `bench-fast` preset",
+        "",
+        "| quantity | expression | value |",
+        "|---|---|---|",
+        f"| $k_{{iso}}$ | $C\\rho_0\\sqrt{{T_0/T}}$ | {ev(BN.iso_coeff):.4e} kg/(s Pa) |",
+        f"| choked supply flow | $k_{{iso}} P_s$ | {ev(BN.iso_coeff * P_s) * 1e3:.4f} g/s |",
+        f"| $\\psi_{{lam}}$ | $\\psi(r_{{lam}})$ | {ev(BN.psi_lam):.6f} |",
+        f"| tail conductance | $k_{{iso}}\\psi_{{lam}}/(1-r_{{lam}})$ | {ev(K_lam):.4e} "
+        "kg/(s Pa) |",
+        f"| $\\alpha_p$ | $1 - e^{{-2\\pi f_p T_s}}$ | {ev(BN.alpha_p):.6f} |",
+        f"| $\\alpha_v$ | $1 - e^{{-2\\pi f_v T_s}}$ | {ev(BN.alpha_v):.6f} |",
+        f"| friction slope at rest | $F_s/v_{{reg}}$ | {ev(F_s / v_reg):.1f} N s/m |",
+        f"| compensation slope at rest | $F_s/v_{{comp}}$ | {ev(F_s / v_comp):.1f} N s/m |",
+        f"| $\\tau_1, \\tau_2$ | dead-time offsets | {ev(BN.tau_first) * 1e3:.3f}, "
+        f"{ev(BN.tau_second) * 1e3:.3f} ms |",
+    ]
+
+
+def derive() -> Derivation:
+    md: list[str] = []
+    checks: list[Check] = []
+    md += [
+        "The second plant model (`pneumodel.symbolic.bench`, `plant_model = \"bench\"`) "
+        "replaces the thesis's ideal valves and sensors. Below, every law is derived from its "
+        "physical or numerical starting point and checked against the expression the bench "
+        "simulates. Checks marked *evaluated* use numbers; all others are symbolic identities "
+        "(`check_equal`: the difference simplifies to 0) or relations sympy decides from the "
+        "symbols' signs.",
+        "",
+    ]
+    iso6358_section(md, checks)
+    md.append("")
+    friction_section(md, checks)
+    md.append("")
+    sensor_section(md, checks)
+    md.append("")
+    etdrk4_section(md, checks)
+    md.append("")
+    valve_section(md, checks)
+    preset_numbers(md)
+    return Derivation("7. Valve bench: ISO 6358 flow, friction, sensors, ETDRK4, valve timing",
+                      "\n".join(md), checks)
+
+
+if __name__ == "__main__":
+    run_as_script(derive)

@@ -1,0 +1,119 @@
+"""The realistic bench end to end: presets, simulate's files, compare's bench report, and the
+committed bench tuning results (in sync with their jobs and the model, targets as measured)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from pneumodel.cli import main
+from pneumodel.codegen.functions import ModelOptions, model_fingerprint
+from pneumodel.parameters import InputError, delay_taps, load_preset
+from pneumodel.report.bench import (
+    MAX_HOLD_ERROR_M,
+    MAX_SWITCHES_PER_VALVE,
+    holds_judged,
+    max_hold_error,
+)
+from pneumodel.tuning.jobs import load_job
+
+ROOT = Path(__file__).resolve().parents[1] / "tuning"
+BENCH_RESULTS = sorted((ROOT / "results" / "bench").glob("*.json"))
+
+
+def test_bench_presets_layer_and_keep_the_thesis_cylinder():
+    fast, industrial, thesis = (load_preset(n) for n in
+                                ("bench-fast", "bench-industrial", "thesis"))
+    assert industrial.lineage == ("thesis", "bench-fast", "bench-industrial")
+    for p in (fast, industrial):
+        assert p.simulation.plant_model == "bench" and p.simulation.sample_time == 1e-3
+        for name in ("d_piston", "d_rod", "stroke", "mass", "p_supply"):
+            assert getattr(p.parameters, name) == getattr(thesis.parameters, name)
+    assert fast.bench.sonic_conductance == pytest.approx(0.4e-8)  # 0.4 dm^3/(s bar)
+    assert industrial.bench.sonic_conductance == pytest.approx(1.1e-8)
+    assert (industrial.bench.dead_time_on, industrial.bench.stroke_time_close) == (3.5e-3, 8e-3)
+    # the industrial dead times need a longer command buffer than the fast valves'
+    assert delay_taps(fast.bench, 1e-3) == 1 and delay_taps(industrial.bench, 1e-3) == 5
+    assert thesis.bench is None and thesis.simulation.plant_model == "thesis"
+
+
+def test_bench_parameters_validated_by_name():
+    fast = load_preset("bench-fast")
+    with pytest.raises(InputError, match=r"^bench\.critical_ratio = 1\b.*\[0, 1\)"):
+        fast.with_overrides("adrc", {"critical_ratio": 1.0})
+    with pytest.raises(InputError, match=r"^bench\.laminar_ratio = 0\.2: allowed range "
+                                         r"\(critical_ratio = 0\.35, 1\)"):
+        fast.with_overrides("adrc", {"laminar_ratio": 0.2})
+    with pytest.raises(InputError, match=r"--param dead_time_on: unknown parameter \(a \[bench\]"):
+        load_preset().with_overrides("adrc", {"dead_time_on": 1e-3})
+    with pytest.raises(InputError, match=r"^bench\.dead_time_off/on: allowed range \[0, 0\.063\]"):
+        fast.with_overrides("adrc", {"dead_time_off": 0.07})
+
+
+def test_simulate_bench_writes_openings_and_measurements(tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", "--preset", "bench-fast", "--controller", "adrc", "--scenario",
+                 "bench-load", "--gain", "omega_c=100", "--gain", "omega_o=500",
+                 "--out", str(out)]) == 0
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    for col in ("a1", "a2", "a3", "a4", "x_m", "v_m", "p1_m", "p2_m", "m_supply", "m_effort"):
+        assert col in header
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["settings"]["plant_model"] == "bench"
+    assert doc["settings"]["integrator"].startswith("ETDRK4")
+    assert doc["bench"]["noise_seed"] == 20261217
+    assert len(doc["valve_switches_per_second"]) == 4 and doc["air_normal_litres"] > 0
+
+
+def test_compare_on_the_bench_judges_the_targets(tmp_path):
+    out = tmp_path / "cmp"
+    assert main(["compare", "--preset", "bench-fast", "--controllers", "adrc", "--scenario",
+                 "bench-steps", "--scenario", "bench-load", "--out", str(out)]) == 0
+    with (out / "table.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["gain_set"], r["scenario"]) for r in rows] == [("thesis", "bench-steps"),
+                                                             ("thesis", "bench-load")]
+    assert {"max_switches_per_valve_per_second", "air_normal_litres", "meets_targets",
+            "sse_per_hold_m"} <= set(rows[0])
+    report = (out / "report.md").read_text()
+    assert "Controllers on the bench" in report and "100 on-switches per second" in report
+    # The thesis gains do not hold a step on the bench (the point of the bench).
+    steps = rows[0]
+    assert steps["meets_targets"] == "False"
+    assert float(steps["max_hold_error_m"]) > MAX_HOLD_ERROR_M
+    assert (out / "figures" / "fig_bench_valves_bench-steps.png").stat().st_size > 10_000
+
+
+def test_hold_targets_skip_walls_and_loads():
+    assert holds_judged("bench-steps") and holds_judged("bench-leak")
+    assert not holds_judged("bench-contact") and not holds_judged("bench-load")
+    assert max_hold_error({"sse_per_hold_m": [1e-4, -3e-4, None]}) == 3e-4
+
+
+def test_every_bench_job_has_a_result():
+    jobs = {p.stem for p in (ROOT / "jobs").glob("*-bench-fast.toml")}
+    assert jobs and jobs == {p.stem for p in BENCH_RESULTS}
+
+
+@pytest.mark.parametrize("path", BENCH_RESULTS, ids=lambda p: p.stem)
+def test_bench_result_matches_job_and_model(path):
+    doc = json.loads(path.read_text())
+    job = load_job(ROOT / "jobs" / f"{path.stem}.toml")
+    assert doc["job"] == json.loads(json.dumps(job.as_dict()))  # re-run the job if this fails
+    preset = job.load_preset()
+    sim = preset.simulation
+    options = ModelOptions(job.controller, sim.eso_input, sim.impedance_form, sim.substeps,
+                           job.driver or sim.driver, sim.pressure_split, sim.plant_model,
+                           delay_taps(preset.bench, job.sample_time), sim.integrator)
+    assert doc["model_hash"] == model_fingerprint(options)  # the model changed: re-run
+    assert doc["complete"] is True and doc["gradient"]["skipped"].startswith("skipped")
+    assert doc["recommended"]["source"] == "baseline"
+    # Tuning earned its place: the tuned J is below the start's (the job's [start] gains).
+    start = doc["baseline"]["exact_cost"]
+    assert start < doc["thesis"]["exact_cost"]
+    for m in doc["tuned"]["metrics"].values():
+        per_valve = [n / job.horizon for n in m["valve_excitations"]]
+        assert max(per_valve) <= MAX_SWITCHES_PER_VALVE
