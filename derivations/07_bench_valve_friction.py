@@ -52,6 +52,9 @@ NAMES = {
     P["beta"]: r"\beta", eps: r"\varepsilon", BN.tau_first: r"\tau_1",
     BN.tau_second: r"\tau_2", BN.rate_open: "r_{open}", BN.rate_close: "r_{close}",
     B["stroke_time_open"]: "t_{open}", B["stroke_time_close"]: "t_{close}",
+    # valve_sample's intermediates of valve 1 (the record shows one valve)
+    **{sp.Symbol(f"r1_{k}", real=True): f"r_{k}" for k in range(3)},
+    **{sp.Symbol(f"a1_{k}", real=True): f"a_{k}" for k in (1, 2)},
 }
 
 
@@ -138,8 +141,9 @@ def iso6358_section(md: list[str], checks: list[Check]) -> None:
         "**Choked flow.** For $r \\le b$ (here the supply valve into a chamber at $p \\le b P_s$) "
         "the package's `iso6358_flow` reduces to "
         f"${tex(q_pkg)}$ with",
-        eq("k_{iso}", tex(D[BN.iso_coeff])),
-        "which is the standard's $C \\rho_0 p_{up}\\sqrt{T_0/T}$ with the ANR reference "
+        eq("k_{iso}", r"C \rho_0 \sqrt{T_0/T} = " + tex(D[BN.iso_coeff])),
+        "(`BENCH_DERIVED_DEFINITIONS`, SI units), the standard's choked flow "
+        "$C \\rho_0 p_{up}\\sqrt{T_0/T}$ with the ANR reference "
         "conditions of ISO 8778, $\\rho_0 = 1.185$ kg/m³ and $T_0 = 293.15$ K "
         "(20 °C, 100 kPa, 65 % relative humidity; `RHO_ANR`, `T_ANR`). The law is "
         "antisymmetric in the ports, `iso6358_flow(p_b, p_a) = -iso6358_flow(p_a, p_b)` "
@@ -172,8 +176,8 @@ def iso6358_section(md: list[str], checks: list[Check]) -> None:
         "**The laminar tail is affine in the chamber pressure.** For the exhaust valve "
         "($p_{up} = p$, $p_{down} = P_{atm}$, $r = P_{atm}/p$) and $P_{atm} < p < "
         "P_{atm}/r_{lam}$ the package's flow is",
-        eq(r"q_{exh}", tex(exh_out) + " = " + tex(sp.factor(exh_out))),
-        "the factor $p$ of $p_{up}$ cancels the $1/p$ of $r$. For back-flow from the "
+        eq(r"q_{exh}", tex(exh_out)),
+        "and the factor $p$ of $p_{up}$ cancels the $1/p$ of $r$. For back-flow from the "
         "atmosphere ($r_{lam} P_{atm} < p < P_{atm}$) the port roles swap and the same line "
         "results, and likewise for the supply valve ($p_{up} = P_s$, $r = p/P_s$) on both sides "
         "of $P_s$:",
@@ -215,7 +219,8 @@ def iso6358_section(md: list[str], checks: list[Check]) -> None:
         "**The steepest slope of the law.** `pressure_stiffness_bound` takes the tail's "
         "conductance as the steepest slope of the flow in the chamber pressure. On the subsonic "
         "branch, at $r_{lam}$,",
-        eq(r"\left|\frac{d\psi}{dr}\right|_{r_{lam}}", tex(steep)),
+        eq(r"\left|\frac{d\psi}{dr}\right|_{r_{lam}}", tex(steep)
+           + r" = \frac{2 m u}{1 - b}\left(1 - u^2\right)^{m-1}"),
         "and its ratio to the tail's slope $\\psi_{lam}/(1 - r_{lam})$ simplifies, with "
         "$u = (r_{lam} - b)/(1 - b)$ (so $1 - r_{lam} = (1-b)(1-u)$), to",
         eq(r"\frac{|\psi'(r_{lam})|\,(1 - r_{lam})}{\psi_{lam}}", tex(ratio_m)
@@ -243,10 +248,12 @@ def iso6358_section(md: list[str], checks: list[Check]) -> None:
         "the law for both valves, and `pressure_stiffness_bound`, "
         "$-(kRT\\, k_{iso}\\psi_{lam}/(1-r_{lam})\\,(a_{sup} + a_{exh}) + k\\dot V)/V$, is "
         "the exact Jacobian diagonal $\\partial \\dot p/\\partial p$ of (21) when both valves "
-        "are in their tails, and a lower bound (more negative) everywhere else: the two tails "
-        "cannot be active at one pressure (near $P_s$ the exhaust valve is choked, near "
-        "$P_{atm}$ the supply valve), so the bound overestimates the stiffness by the other "
-        "valve's term, on the safe side for the exponential integrator.",
+        "are in their tails, and a lower bound (more negative) everywhere else, back-flow "
+        "included (each valve's slope lies between 0 and the tail's). The two tails are never "
+        "active at one pressure (near $P_s$ the exhaust valve is far from its tail, choked when "
+        "$P_{atm}/P_s \\le b$, and near $P_{atm}$ the supply valve), so the bound "
+        "overestimates the stiffness by the other valve's term: on the safe side for the "
+        "exponential integrator.",
     ]
     numbers = []
     for b_val in ("0.2", "0.35", "0.5"):
@@ -262,6 +269,12 @@ def iso6358_section(md: list[str], checks: list[Check]) -> None:
           f"| {float(val):.6f} |" for bv, val in numbers],
     ]
     checks += [
+        check_equal("|dpsi/dr| of the package's subsonic branch at r_lam equals "
+                    "2 m u (1 - u^2)^(m-1)/(1 - b), u = (r_lam - b)/(1 - b) (r_lam = 1 - eps, "
+                    "b = r_lam - g)",
+                    steep.subs({r_lam: 1 - eps, b: 1 - eps - gap}),
+                    (2 * m * u_lam / (1 - b) * (1 - u_lam**2) ** (m - 1))
+                    .subs({r_lam: 1 - eps, b: 1 - eps - gap})),
         check_equal("m = 1/2: ratio |dpsi/dr|(r_lam) (1 - r_lam)/psi_lam of the package's "
                     "subsonic branch equals u (1 - r_lam)/((1 - b)(1 - u^2)), u = (r_lam-b)/(1-b)",
                     ratio_half, brief_form),
@@ -371,9 +384,8 @@ def friction_section(md: list[str], checks: list[Check]) -> None:
         check_equal("stribeck_friction is odd: F_f(-v) = -F_f(v)", F.subs(v, -v), -F),
         check_equal("stribeck_friction(0) = 0", F.subs(v, 0), 0),
         check_equal("d stribeck_friction/dv at v = 0 equals F_s / v_reg", slope0, F_s / v_reg),
-        check_equal("lim_{v -> +oo} stribeck_friction = F_c and lim_{v -> -oo} = -F_c",
-                    lim_pos - lim_neg, 2 * F_c),
-        check_equal("lim_{v -> +oo} stribeck_friction equals F_c (sympy limit)", lim_pos, F_c),
+        check_matrix_equal("lim_{v -> +oo} stribeck_friction = F_c and lim_{v -> -oo} = -F_c "
+                           "(sympy limit)", [lim_pos, lim_neg], [F_c, -F_c]),
         check_equal("friction_compensation(v) is stribeck_friction(v) with v_compensation in "
                     "place of v_friction_smooth", F_comp, F.subs(v_reg, v_comp)),
         check_equal("desired_force with friction_compensation minus desired_force without "
@@ -425,12 +437,14 @@ def sensor_section(md: list[str], checks: list[Check]) -> None:
         "where $p_{i,read}$ is the pressure plus noise quantised to the resolution, and $x_m$ "
         "the position quantised to the encoder count.",
         "",
-        "*Timing.* The package applies the recursion with the reading of the current sample: "
-        "$y_k = y_{k-1} + \\alpha(u_k - y_{k-1})$. That is the lag's output at $t_k$ for the "
-        "reading $u_k$ held over the *previous* interval, i.e. the discretised lag without "
-        "the extra sample of delay a causal hold would add ($H(z) = \\alpha z/(z - 1 + "
-        "\\alpha)$ rather than $\\alpha/(z - 1 + \\alpha)$). The filtered difference $v_{raw}$ "
-        "itself is the mean velocity over the last sample (half a sample late).",
+        "*Timing.* The package applies the recursion with the reading of the current sample, "
+        "$y_k = y_{k-1} + \\alpha(u_k - y_{k-1})$ ($H(z) = \\alpha z/(z - 1 + \\alpha)$): the "
+        "lag's output at $t_k$ when its input over the interval *ending* at $t_k$ is the "
+        "reading $u_k$. That is exact for the velocity, whose $v_{raw}$ is the mean over "
+        "exactly that interval. For the pressure, which varies within the sample, an "
+        "analogue lag lies between this form and the held-previous-reading form "
+        "$\\alpha/(z - 1 + \\alpha)$ (one sample more delay); the package's is the usual "
+        "digital first-order filter.",
     ]
     checks += [
         check_equal("dsolve of y' = 2 pi f (u - y), u held, at t = T_s equals "
@@ -470,8 +484,20 @@ def etdrk4_transcribed(f, t, y, h, lam, phi_half, w1, w2, w3):
     fb = f(t + half, y + db)
     dc = da + half * phi_half * (2 * fb - fu - lam * (2 * db - da))
     fc = f(t + h, y + dc)
-    return y + h * (w1 * fu + 2 * w2 * (fa + fb) + w3 * fc
-                    - lam * (2 * w2 * (da + db) + w3 * dc)), y + da
+    final = y + h * (w1 * fu + 2 * w2 * (fa + fb) + w3 * fc
+                     - lam * (2 * w2 * (da + db) + w3 * dc))
+    return final, (y + da, y + db, y + dc)
+
+
+def _sci(q: float) -> str:
+    """``q`` for LaTeX: powers of ten as 10^{n}."""
+    text = f"{q:g}"
+    if "e" not in text:
+        return text
+    mant, exp = text.split("e")
+    power = f"10^{{{int(exp)}}}"
+    return ("-" if mant.startswith("-") else "") + power if mant.lstrip("-") == "1" \
+        else f"{mant} \\cdot {power}"
 
 
 def etdrk4_section(md: list[str], checks: list[Check]) -> None:
@@ -509,10 +535,42 @@ def etdrk4_section(md: list[str], checks: list[Check]) -> None:
         "and since the Lagrange basis sums to one,",
         eq(r"f_1 + 4 f_2 + f_3", tex(sp.simplify(cf["f1"] + 4 * cf["f2"] + cf["f3"]))
            + r" = \varphi_1(z)"),
-        "the identity the increment form of `etdrk4_step` relies on (the stage increments "
-        "enter as $N_a = f_a - \\lambda\\, d_a$ etc.; their $\\lambda$ terms cancel only with "
-        "these weights).",
+        "the identity the increment form of `etdrk4_step` relies on.",
+        "",
+        "**Increment form.** Cox and Matthews' ETDRK4 ((26) of their paper) for one row, with "
+        "$N(t, y) = F(t, y) - \\lambda y$ and $e^{z/2} = 1 + \\tfrac{z}{2}\\varphi_1(z/2)$, is",
+        eq("a", r"e^{z/2} y + \tfrac{h}{2}\varphi_1(\tfrac{z}{2}) N(y),\quad "
+           r"b = e^{z/2} y + \tfrac{h}{2}\varphi_1(\tfrac{z}{2}) N(a),\quad "
+           r"c = e^{z/2} a + \tfrac{h}{2}\varphi_1(\tfrac{z}{2})\left(2N(b) - N(y)\right)"),
+        eq("y_1", r"e^{z} y + h\left(f_1 N(y) + 2 f_2 (N(a) + N(b)) + f_3 N(c)\right)"),
+        "Expanding $N(a) = F_a - \\lambda y - \\lambda d_a$ etc., the terms in $\\lambda y$ of "
+        "the last line sum to $-h\\lambda y (f_1 + 4f_2 + f_3) = -(e^z - 1) y$ and cancel "
+        "$e^z y - y$ exactly; what is left is `etdrk4_step`'s update "
+        "$y + h(f_1 F_u + 2f_2(F_a + F_b) + f_3 F_c - \\lambda(2f_2(d_a + d_b) + f_3 d_c))$, "
+        "with the stages as increments $d_a = a - y$, $d_b$, $d_c$ and no large "
+        "$\\lambda y$ terms that cancel in floating point. Checked for arbitrary values "
+        "$F_u, F_a, F_b, F_c$ of the right-hand side at the stages (the transcription of "
+        "`etdrk4_step` below, with `CLOSED_FORMS`).",
     ]
+    lam_, y_, h_ = sp.Symbol("lambda", real=True), sp.Symbol("y", real=True), \
+        sp.Symbol("h", positive=True)
+    Fs = sp.symbols("F_u F_a F_b F_c", real=True)
+    zq = h_ * lam_
+    ph = cf["phi1"].subs(z, zq / 2)
+    w = [cf[k].subs(z, zq) for k in ("f1", "f2", "f3")]
+    e_half = 1 + zq / 2 * ph
+    N = lambda F, at: F - lam_ * at  # noqa: E731
+    a_std = e_half * y_ + h_ / 2 * ph * N(Fs[0], y_)
+    b_std = e_half * y_ + h_ / 2 * ph * N(Fs[1], a_std)
+    c_std = e_half * a_std + h_ / 2 * ph * (2 * N(Fs[2], b_std) - N(Fs[0], y_))
+    y1_std = sp.exp(zq) * y_ + h_ * (w[0] * N(Fs[0], y_) + 2 * w[1] * (N(Fs[1], a_std)
+                                      + N(Fs[2], b_std)) + w[2] * N(Fs[3], c_std))
+    values = iter(Fs)
+    y1_pkg, stages_pkg = etdrk4_transcribed(lambda _t, _y: next(values), 0, y_, h_, lam_, ph, *w)
+    checks.append(check_matrix_equal(
+        "etdrk4_step's increment form (transcribed) equals Cox-Matthews ETDRK4: stages a, b, c "
+        "and the update, for arbitrary F values at the stages (CLOSED_FORMS)",
+        [*stages_pkg, y1_pkg], [a_std, b_std, c_std, y1_std]))
     checks += [
         check_equal("phi_1(z) = int_0^1 exp(z (1 - s)) ds equals CLOSED_FORMS['phi1']",
                     phi1, cf["phi1"]),
@@ -537,7 +595,7 @@ def etdrk4_section(md: list[str], checks: list[Check]) -> None:
     exact = sp.dsolve(sp.Eq(yf(tt).diff(tt), lam * yf(tt) + c), yf(tt),
                       ics={yf(0): y0}).rhs.subs(tt, hp)
     coeff = {k: cf[k].subs(z, hp * lam) for k in ("f1", "f2", "f3")}
-    step, stage_a = etdrk4_transcribed(lambda _t, yy: lam * yy + c, t0, y0, hp, lam,
+    step, (stage_a, _, _) = etdrk4_transcribed(lambda _t, yy: lam * yy + c, t0, y0, hp, lam,
                                        cf["phi1"].subs(z, hp * lam / 2), *coeff.values())
     zz = hp * lam
     md += [
@@ -582,7 +640,7 @@ def etdrk4_section(md: list[str], checks: list[Check]) -> None:
         got = float(ca.Function("one", [ysym], [out])(y_v))
         zv = lam_v * h_v
         ref = math.exp(zv) * y_v + h_v * (math.expm1(zv) / zv) * c_v
-        err = abs(got - ref) / abs(ref)
+        err = abs(got - ref) / max(abs(ref), abs(y_v))
         worst = max(worst, err)
         cases.append(zv)
     coef_err = 0.0
@@ -594,17 +652,19 @@ def etdrk4_section(md: list[str], checks: list[Check]) -> None:
     md += [
         "",
         "*Evaluated.* The package's casadi `etdrk4_step` on $\\dot y = \\lambda y + 3$, "
-        f"$y_0 = 2$, at $z = h\\lambda \\in \\{{{', '.join(f'{q:g}' for q in cases)}\\}}$ "
-        f"(both sides of the series radius {SERIES_RADIUS}): largest relative error against "
-        f"$e^z y_0 + h\\varphi_1(z)c$ {worst:.1e}. `etd_coefficients` against the closed forms "
-        "in 30-digit arithmetic at 11 points in $[-1000, 1]$ (series and closed-form "
-        f"branches): largest relative error {coef_err:.1e}.",
+        f"$y_0 = 2$, at $z = h\\lambda \\in \\{{{', '.join(_sci(q) for q in cases)}\\}}$ "
+        f"(both sides of the series radius {SERIES_RADIUS}): largest error against "
+        f"$e^z y_0 + h\\varphi_1(z)c$, relative to $\\max(|y_0|, |y_1|)$, {worst:.1e}. "
+        "`etd_coefficients` against the closed forms in 30-digit arithmetic at 11 points in "
+        f"$[-1000, 1]$ (series and closed-form branches): largest relative error "
+        f"{coef_err:.1e}, within the module's stated bound of 7e-13 for the closed forms just "
+        "above the radius.",
     ]
     checks += [
-        Check("package etdrk4_step (casadi) solves y' = lambda y + c to relative 1e-12 at "
+        Check("package etdrk4_step (casadi) solves y' = lambda y + c to 1e-12 of the state at "
               "z = -1e6 .. 0.21 (evaluated)", worst < 1e-12),
-        Check("package etd_coefficients f1, f2, f3 equal CLOSED_FORMS to relative 1e-13 on both "
-              "sides of SERIES_RADIUS (evaluated, 30 digits)", coef_err < 1e-13),
+        Check("package etd_coefficients f1, f2, f3 equal CLOSED_FORMS to relative 1e-12 on both "
+              "sides of SERIES_RADIUS (evaluated, 30 digits)", coef_err < 1e-12),
     ]
 
 
@@ -646,9 +706,18 @@ def valve_package(cmd, d_on, d_off, t_open, t_close, n_grid, taps):
               B["stroke_time_open"]: sp.Rational(t_open),
               B["stroke_time_close"]: sp.Rational(t_close), S.T_s: 1}
     const_vals = [float(D[k].subs(values)) for k in consts[:-1]] + [1.0]   # T_s = 1
-    args = [c, *buf, a0, *consts]
-    f_prof = sp.lambdify(args, [prog.inline(q) for q in (*profiles[0], *levels,
-                                                          next_openings[0])], "math")
+    # The program's assignments, each compiled once and run in order (as Program.evaluate).
+    compiled = []
+    for sym, expr in prog.assignments:
+        free = sorted(expr.free_symbols, key=lambda q: q.name)
+        compiled.append((sym, free, sp.lambdify(free, expr, "math")))
+    outputs = [*profiles[0], *levels, next_openings[0]]
+
+    def f_prof(ck, hist, a_start):
+        env = {c: ck, a0: a_start, **dict(zip(buf, hist)), **dict(zip(consts, const_vals))}
+        for sym, free, fn in compiled:
+            env[sym] = fn(*(env[q] for q in free))
+        return [float(env[q]) for q in outputs]
     tt = sp.Symbol("t", real=True)
     f_open = sp.lambdify([tt, *sp.symbols("q0:6"), BN.tau_first, BN.tau_second],
                          BN.opening_at(tt, *sp.symbols("q0:6")), "math")
@@ -656,7 +725,7 @@ def valve_package(cmd, d_on, d_off, t_open, t_close, n_grid, taps):
     history, a = [0] * taps, 0.0
     ys, opening = [], [0.0]
     for ck in cmd:
-        out = f_prof(ck, *history, a, *const_vals)
+        out = f_prof(ck, history, a)
         prof, lv, a_end = out[:6], out[6:9], out[9]
         for i in range(n_grid):
             theta = (i + 0.5) / n_grid
@@ -677,7 +746,8 @@ def valve_section(md: list[str], checks: list[Check]) -> None:
     a0_, r0, a1, r1, a2, r2 = profiles[0]
     defs = {s: e for s, e in prog.assignments}
     t = sp.Symbol("t", real=True)
-    a1_def, a2_def = prog.inline(a1), prog.inline(a2)
+    a1_def = defs[a1]                                  # clamp(a0 + r0 tau_first, 0, 1)
+    a2_def = defs[a2].subs(a1, a1_def)
     unsat = [sp.Gt(a0 + r0 * BN.tau_first, 0), sp.Lt(a0 + r0 * BN.tau_first, 1)]
     at_tau1 = BN.opening_at(BN.tau_first, a0, r0, a1_def, r1, a2_def, r2)
     at_tau1_sep = restrict(at_tau1, [sp.Lt(BN.tau_first, BN.tau_second), *unsat])

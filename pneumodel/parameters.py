@@ -114,7 +114,9 @@ class BenchParameters:
     sonic_conductance: float = _f("m^3/(s Pa)", "ISO 6358 sonic conductance C of a valve "
                                   "(1 dm^3/(s bar) = 1e-8 m^3/(s Pa))")
     critical_ratio: float = _f("-", "ISO 6358 critical pressure ratio b", _UNIT_INTERVAL)
-    subsonic_index: float = _f("-", "ISO 6358 subsonic index m")
+    subsonic_index: float = _f("-", "ISO 6358 subsonic index m (at most 1: the laminar tail "
+                               "is then the law's steepest part, which the integrator's "
+                               "stiffness bound relies on)", Bound(0.0, 1.0, lo_open=True))
     laminar_ratio: float = _f("-", "pressure ratio above which the flow is laminar (linear)",
                               Bound(0.0, 1.0, lo_open=True, hi_open=True))
     position_resolution: float = _f("m", "position sensor quantisation step")

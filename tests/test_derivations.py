@@ -25,6 +25,7 @@ EXPECTED_TITLES = (
     "4. ESO gains",
     "5. ESO and ADRC error dynamics",
     "6. Sliding-mode pressure control",
+    "7. Valve bench",
 )
 
 
@@ -34,7 +35,7 @@ def derivations() -> list[Derivation]:
 
 
 def test_six_derivations_in_order(derivations):
-    assert len(derivations) == 6
+    assert len(derivations) == 7
     for d, prefix in zip(derivations, EXPECTED_TITLES):
         assert d.title.startswith(prefix)
 
