@@ -32,7 +32,7 @@ from .stability import choose_substeps
 CHUNK = 10_000
 #: A shorter chunk for runs shorter than CHUNK samples (a 0.6 s run at 1 kHz is 600
 #: samples): the compiled call always advances a whole chunk.
-SHORT_CHUNK = 100
+SHORT_CHUNK = 200
 #: At most this many rows go to trajectory.csv (the figure uses the same decimation).
 MAX_TRAJECTORY_ROWS = 20_000
 #: Width of the bins over which the fraction of time each valve is open is reported [s].
