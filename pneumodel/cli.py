@@ -133,10 +133,12 @@ def _param_help() -> str:
     import textwrap
     from dataclasses import fields
 
-    from .parameters import Parameters
+    from .parameters import BenchParameters, Parameters
 
     text = ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(Parameters))
-    return "\n  ".join(textwrap.wrap(text, 76))
+    bench = ", ".join(f"{f.name} [{f.metadata['unit']}]" for f in fields(BenchParameters))
+    return "\n  ".join([*textwrap.wrap(text, 76), "on a bench preset also:",
+                        *textwrap.wrap(bench, 76)])
 
 
 def _add_executor_options(p: argparse.ArgumentParser) -> None:

@@ -74,8 +74,9 @@ def test_compare_on_the_bench_judges_the_targets(tmp_path):
                  "bench-steps", "--scenario", "bench-load", "--out", str(out)]) == 0
     with (out / "table.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [(r["gain_set"], r["scenario"]) for r in rows] == [("thesis", "bench-steps"),
-                                                             ("thesis", "bench-load")]
+    # the preset's gains (on the bench presets: the thesis's Table II gains)
+    assert [(r["gain_set"], r["scenario"]) for r in rows] == [("preset", "bench-steps"),
+                                                             ("preset", "bench-load")]
     assert {"max_switches_per_valve_per_second", "air_normal_litres", "meets_targets",
             "sse_per_hold_m"} <= set(rows[0])
     report = (out / "report.md").read_text()

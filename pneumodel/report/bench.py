@@ -17,6 +17,7 @@ import json
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -246,6 +247,10 @@ def bench_summary_figure(runs: list[RunSummary], path: Path) -> Path | None:
         ax.axhline(MAX_HOLD_ERROR_M * 1e3, color="0.4", ls=":", lw=1.0)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(plain)
+            axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("worst valve of the run: on-switches per second [1/s]")
         ax.set_ylabel("worst hold of the run: |steady error| [mm]")
         ax.set_title(f"Runs with judged holds ({scenarios}): the targets are met in the lower "

@@ -85,10 +85,7 @@ def preset_gain_set(preset: Preset | None = None,
     ``thesis`` for the thesis preset (its Table II gains) and ``preset`` otherwise."""
     preset = preset or load_preset()
     names = tuple(controllers()) if names is None else tuple(names)
-    # A preset that keeps the thesis's Table II gains (the bench presets) judges them too.
-    thesis = load_preset()
-    same = all(preset.gains[c].as_dict() == thesis.gains[c].as_dict() for c in names)
-    label = "thesis" if preset.source == "thesis" or same else "preset"
+    label = "thesis" if preset.source == "thesis" else "preset"
     return GainSet(label, {c: preset.gains[c].as_dict() for c in names}, preset.source)
 
 

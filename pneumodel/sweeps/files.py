@@ -29,7 +29,14 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from ..parameters import Parameters, Preset, check_controller, gain_specs, load_preset
+from ..parameters import (
+    BenchParameters,
+    Parameters,
+    Preset,
+    check_controller,
+    gain_specs,
+    load_preset,
+)
 from ..simulation.scenarios import Scenario, get_scenario
 from ..validation import InputError
 from .design import Design, Variable, design_points, parse_design, parse_variables
@@ -117,9 +124,11 @@ def _gain_sets(raw: list, preset: Preset, controllers: tuple[str, ...], source: 
     return tuple(out)
 
 
-def _targets(variables: tuple[Variable, ...], controllers: tuple[str, ...], driver: str
-             ) -> dict[str, str]:
+def _targets(variables: tuple[Variable, ...], controllers: tuple[str, ...], driver: str,
+             bench: bool = False) -> dict[str, str]:
     plant = {f.name for f in fields(Parameters)}
+    if bench:  # a bench preset's [bench] parameters are plant parameters too
+        plant |= {f.name for f in fields(BenchParameters)}
     gains = set().union(*(gain_specs(c, driver) for c in controllers))
     out = {}
     for v in variables:
@@ -174,7 +183,8 @@ def sweep_from_mapping(doc: Mapping[str, Any], source: str = "<mapping>",
         name=name, description=str(doc.get("description", "")), preset=preset,
         controllers=controllers, gain_sets=gain_sets, scenarios=tuple(scenarios),
         design=design, variables=variables,
-        targets=_targets(variables, controllers, preset.simulation.driver),
+        targets=_targets(variables, controllers, preset.simulation.driver,
+                         preset.simulation.plant_model == "bench"),
         settings=settings, trajectories=trajectories, source=source, document=dict(doc))
 
 
