@@ -642,6 +642,16 @@ def test_supply_air(steps):
 # ---------------------------------------------------------------------------------------------
 
 
+def _close(a, b, rel=1e-9) -> bool:
+    """Metrics equal to ``rel``, elementwise through lists; None (undefined) only equals None
+    (pytest 9.2's approx refuses None)."""
+    if isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_close(x, y, rel) for x, y in zip(a, b))
+    if a is None or b is None:
+        return a is b
+    return a == pytest.approx(b, rel=rel)
+
+
 def test_compiled_and_vm_agree(steps):
     vm = run("bench-steps", compiled=False)
     assert vm.backend == "vm" and steps.backend == "compiled"
@@ -654,7 +664,7 @@ def test_compiled_and_vm_agree(steps):
         assert np.max(np.abs(a - b)) <= 1e-9 * scale, name
     for key, value in steps.metrics.items():
         if key != "wall_time_s":
-            assert vm.metrics[key] == pytest.approx(value, rel=1e-9), key
+            assert _close(vm.metrics[key], value), key
 
 
 def test_thesis_model_untouched():

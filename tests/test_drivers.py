@@ -12,7 +12,6 @@ recorded u and modes, and the switching bound the driver promises.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import warnings
 
@@ -26,7 +25,6 @@ from pneumodel.components.builtin.seven_mode import SEVEN_MODES
 from pneumodel.components.declare import DriverView
 from pneumodel.components.ops import EXACT
 from pneumodel.metrics import valve_states
-from pneumodel.parameters import build_preset, load_preset
 from pneumodel.simulation.runner import simulate
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.layout import layout_of
@@ -451,23 +449,9 @@ CLOSED_LOOP = {
     "seven-mode": {"seven_u_ref": 2.0, "seven_s1": 0.05, "seven_s2": 0.5},
 }
 CL_TS = 1e-4
-
-
-def _preset(driver: str):
-    """The thesis preset with ``driver`` at T_s = 0.1 ms and the thesis's plant step (0.5 us).
-
-    The thesis preset sets the relay's ``valve_threshold`` in every controller's gain table, so
-    ``settings={"driver": ...}`` with any other driver is rejected; this preset keeps only the
-    ADRC table without it. 200 substeps give the thesis scheme's 0.5 us plant step (the
-    stability bound would choose 34441 substeps per sample).
-    """
-    base = load_preset()
-    adrc = {k: v for k, v in base.gains.tables()["adrc"].items() if k != "valve_threshold"}
-    sim = {**dataclasses.asdict(base.simulation), "driver": driver, "sample_time": CL_TS,
-           "substeps": 200}
-    raw = {"plant_impedance": base.parameters.as_dict(), "gains": {"adrc": adrc},
-           "simulation": sim}
-    return build_preset(raw, f"thesis with {driver}")
+#: T_s = 0.1 ms with 200 substeps: the thesis scheme's 0.5 us plant step (the stability bound
+#: would choose 34441 substeps per sample, a 0.6 s run then takes minutes).
+SETTINGS = {"sample_time": CL_TS, "substeps": 200}
 
 
 @pytest.fixture(scope="module")
@@ -476,7 +460,7 @@ def closed_loop():
 
     def run(driver):
         if driver not in runs:
-            runs[driver] = simulate("adrc", "free", preset=_preset(driver),
+            runs[driver] = simulate("adrc", "free", settings=SETTINGS | {"driver": driver},
                                     gains=CLOSED_LOOP[driver])
         return runs[driver]
 
