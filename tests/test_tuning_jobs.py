@@ -116,7 +116,8 @@ def _with(**changes) -> dict:
 
 
 BAD = [
-    (_with(colour="red"), "job: unknown key colour; allowed: name, controller, preset, driver, seed"),
+    (_with(colour="red"),
+     "job: unknown key colour; allowed: name, controller, preset, driver, seed"),
     (_with(controller="pd"), "job.controller: 'pd' is unknown; allowed: adrc, eso-smc"),
     (_with(controller=None), "job: missing controller"),
     (_with(seed=1.5), "job.seed = 1.5: must be an integer in [0, inf)"),

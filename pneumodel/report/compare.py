@@ -243,7 +243,6 @@ def run_sweep_job(job: Job) -> SweepPoint:
 
 def _prebuild(jobs: Sequence[Job], announce: Callable | None = None) -> None:
     """Compile every needed loop once in this process, so workers only load from the cache."""
-    from ..codegen.functions import ModelOptions
     from ..simulation.runner import build_loop, chunk_length, prepare
 
     options = set()

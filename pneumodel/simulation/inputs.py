@@ -134,7 +134,7 @@ def initial_state(layout: Layout, parameters: Parameters, scenario: Scenario,
             comp.append(p[chamber - 1] if chamber else p[0])
         else:
             comp.append(float(st.initial))
-    for name, init in layout.plant_initial.items():
+    for init in layout.plant_initial.values():
         if init == "position":
             q = bench.position_resolution
             comp.append(q * math.floor(scenario.x0 / q + 0.5))

@@ -50,8 +50,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .program import Program
 from .plant import chamber_volumes, clamp, load_force, pressure_rate
+from .program import Program
 from .symbols import A1, A2, PLANT_STATE, Ap, P, T_s, kRT
 
 __all__ = [
