@@ -115,7 +115,8 @@ def compile_shared(source: Path, target: Path) -> None:
 
 
 def build(function: ca.Function, fingerprint: str, compiled: bool = True,
-          announce: Callable[[str], None] | None = None) -> BuildResult:
+          announce: Callable[[str], None] | None = None,
+          source: Callable[[], str] | None = None) -> BuildResult:
     """Load ``function`` compiled from the cache, compiling it on a miss.
 
     Parameters
@@ -125,6 +126,10 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
     compiled : False returns the casadi VM function directly.
     announce : called with "compiling NAME ..." before a compilation (not on a cache hit); it
         may return a context manager that is held while the compiler runs.
+    source : returns the C source to compile instead of casadi's generated code (the
+        branch-aware loop of :mod:`pneumodel.codegen.c_loop`): same function name and
+        signature, casadi's external-function API. ``fingerprint`` must then cover the
+        generator. If it raises, casadi's generator is used (with a warning).
     """
     if not compiled:
         return BuildResult(function, "vm")
@@ -147,8 +152,7 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
     try:
         with status or nullcontext(), \
                 tempfile.TemporaryDirectory(prefix="pneumodel-cg-") as tmp:
-            source = generate_c(function, Path(tmp))
-            compile_shared(source, target)
+            compile_shared(_write_source(function, Path(tmp), source), target)
     except (CompilerUnavailable, OSError) as exc:
         warnings.warn(
             f"compiling {name} failed; using the (slower) casadi VM instead: {exc}",
@@ -157,6 +161,22 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
         )
         return BuildResult(function, "vm")
     return BuildResult(ca.external(name, str(target)), "compiled", target)
+
+
+def _write_source(function: ca.Function, directory: Path,
+                  source: Callable[[], str] | None) -> Path:
+    """The C file to compile: ``source()`` if given and it succeeds, else casadi's code."""
+    if source is not None:
+        try:
+            text = source()
+        except (ValueError, KeyError, TypeError) as exc:
+            warnings.warn(f"branch-aware code for {function.name()} unavailable ({exc}); "
+                          f"using casadi's generated C", RuntimeWarning, stacklevel=3)
+        else:
+            path = directory / f"{function.name()}.c"
+            path.write_text(text)
+            return path
+    return generate_c(function, directory)
 
 
 class NativeCaller:

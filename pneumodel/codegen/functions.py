@@ -156,6 +156,21 @@ def controller_function(options: ModelOptions) -> ca.Function:
     )
 
 
+#: Rows of the controller record that hold the valve modes (mode1, mode2).
+MODES = slice(5, 7)
+
+
+@cache
+def controller_part_function(options: ModelOptions) -> ca.Function:
+    """The controller sample on the whole state: (X, w, p) -> (c_next, rec_ctrl), SX."""
+    layout = options.layout
+    nx = layout.n_state
+    X, w = ca.SX.sym("X", nx), ca.SX.sym("w", N_INPUT)
+    p = ca.SX.sym("p", layout.n_param)
+    c_next, rec_ctrl = controller_function(options)(X[0:4], X[4:nx], w, p)
+    return ca.Function("ctrl_part", [X, w, p], [c_next, rec_ctrl])
+
+
 def rk4_substep(s, modes, inp, p, h):
     """One classical RK4 step of the plant followed by the end-stop projection.
 
@@ -192,15 +207,20 @@ def plant_substep(s, modes, inp, p, h, integrator: str = "rk4"):
 
 
 @cache
-def _substep_loop(substeps: int, integrator: str = "rk4") -> ca.Function:
-    """``substeps`` plant steps as a loop: (s, modes, inp, p_plant, h) -> s after the loop."""
+def substep_function(integrator: str = "rk4") -> ca.Function:
+    """One plant step as an SX function: (s[4], modes[2], inp[3], p_plant, h) -> s_next."""
     s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
     inp, p, h = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT), ca.SX.sym("h")
     name = "rk4" if integrator == "rk4" else integrator
-    one = ca.Function(f"{name}_substep", [s, modes, inp, p, h],
-                      [ca.cse(plant_substep(s, modes, inp, p, h, integrator))])
-    loop = one.mapaccum(f"{name}_loop", substeps, [0], [0])
-    return loop
+    return ca.Function(f"{name}_substep", [s, modes, inp, p, h],
+                       [ca.cse(plant_substep(s, modes, inp, p, h, integrator))])
+
+
+@cache
+def _substep_loop(substeps: int, integrator: str = "rk4") -> ca.Function:
+    """``substeps`` plant steps as a loop: (s, modes, inp, p_plant, h) -> s after the loop."""
+    name = "rk4" if integrator == "rk4" else integrator
+    return substep_function(integrator).mapaccum(f"{name}_loop", substeps, [0], [0])
 
 
 def integrate_sample(s, modes, inp, p, t_s, substeps: int, integrator: str = "rk4"):
@@ -229,9 +249,9 @@ def step_function(options: ModelOptions) -> ca.Function:
     X = ca.SX.sym("X", nx)
     w = ca.SX.sym("w", N_INPUT)
     p = ca.SX.sym("p", layout.n_param)
-    s, c = X[0:4], X[4:nx]
-    c_next, rec_ctrl = controller_function(options)(s, c, w, p)
-    modes = rec_ctrl[5:7]
+    s = X[0:4]
+    c_next, rec_ctrl = controller_part_function(options)(X, w, p)
+    modes = rec_ctrl[MODES]
     t_s = p[layout.parameter_vector.index(S.T_s)]
     if options.substeps <= UNROLL_MAX:
         s_next = integrate_sample(s, modes, w[_LEAK], p, t_s, options.substeps,
@@ -243,9 +263,8 @@ def step_function(options: ModelOptions) -> ca.Function:
         return ca.Function("step", sym_in, [X_next, rec], ["X", "w", "p"], ["X_next", "rec"])
     # Many substeps: an MX function around the SX controller and the compiled substep loop.
     Xm, wm, pm = ca.MX.sym("X", nx), ca.MX.sym("w", N_INPUT), ca.MX.sym("p", layout.n_param)
-    ctrl = ca.Function("ctrl_part", [X, w, p], [c_next, rec_ctrl])
-    c_n, r_c = ctrl(Xm, wm, pm)
-    s_next = integrate_sample(Xm[0:4], r_c[5:7], wm[_LEAK], pm,
+    c_n, r_c = controller_part_function(options)(Xm, wm, pm)
+    s_next = integrate_sample(Xm[0:4], r_c[MODES], wm[_LEAK], pm,
                               pm[layout.parameter_vector.index(S.T_s)], options.substeps,
                               options.integrator)
     rec = ca.vertcat(Xm[0:4], wm[0], r_c, c_n)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -15,7 +16,6 @@ from ..codegen.compile import BuildResult, NativeCaller, build
 from ..codegen.functions import (
     N_PLANT,
     ModelOptions,
-    chunk_function,
     delivered_flow_fingerprint,
     delivered_flow_function,
     model_fingerprint,
@@ -190,19 +190,53 @@ def chunk_length(options: ModelOptions, sample_time: float) -> int:
     return SHORT_CHUNK if options.plant == "bench" and sample_time >= 1e-5 else CHUNK
 
 
+#: Code generators of the compiled loop: "branching" (pneumodel.codegen.c_loop, where it
+#: covers the model; casadi's elsewhere) or "casadi" (casadi's own C generator).
+CODEGENS = ("branching", "casadi")
+
+
+def codegen_choice(codegen: str | None = None) -> str:
+    """``codegen``, else ``$PNEUMODEL_CODEGEN``, else "branching"; validated."""
+    choice = codegen or os.environ.get("PNEUMODEL_CODEGEN") or "branching"
+    if choice not in CODEGENS:
+        raise InputError(f"PNEUMODEL_CODEGEN = {choice!r}: allowed values {', '.join(CODEGENS)}")
+    return choice
+
+
+def loop_generator(options: ModelOptions, built: BuildResult,
+                   codegen: str | None = None) -> str:
+    """Which code ran the loop: "branching", "casadi" (casadi's C) or "vm"."""
+    from ..codegen import c_loop
+
+    if built.origin == "vm":
+        return "vm"
+    return "branching" if codegen_choice(codegen) == "branching" and c_loop.supports(options) \
+        else "casadi"
+
+
 def build_loop(options: ModelOptions, compiled: bool = True,
                announce: Callable[[str], None] | None = None,
-               chunk: int = CHUNK) -> BuildResult:
-    """The chunked closed loop of ``options`` (``chunk`` samples per call): compiled (from
-    the cache) or the casadi VM.
+               chunk: int = CHUNK, runs: int = 1, codegen: str | None = None) -> BuildResult:
+    """The chunked closed loop of ``options`` (``chunk`` samples per call, ``runs``
+    independent runs per call): compiled (from the cache) or the casadi VM.
 
-    ``announce(message)`` is called before a library is compiled (a cache miss). Loaded once
-    per process."""
-    # The chunk length enters the library's name, not the model hash.
+    ``codegen`` picks the C generator (:data:`CODEGENS`; default ``$PNEUMODEL_CODEGEN`` or
+    "branching"). Both compute the same numbers bit for bit (tested); the branch-aware one
+    evaluates only the taken branches. ``announce(message)`` is called before a library is
+    compiled (a cache miss). Loaded once per process."""
+    from ..codegen import c_loop
+
+    choice = codegen_choice(codegen)
+    # The chunk length and the run count enter the library's name, not the model hash.
     fingerprint = model_fingerprint(options) if chunk == CHUNK else \
         f"{model_fingerprint(options)}-chunk{chunk}"
-    return _built(f"loop {options!r} {compiled} {chunk}", lambda: build(
-        chunk_function(options, chunk), fingerprint, compiled=compiled, announce=announce))
+    source = None
+    if choice == "branching" and c_loop.supports(options):
+        fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
+        source = lambda: c_loop.chunk_source(options, chunk, runs)  # noqa: E731
+    function = c_loop.batch_chunk_function(options, chunk, runs)
+    return _built(f"loop {options!r} {compiled} {chunk} {runs} {choice}", lambda: build(
+        function, fingerprint, compiled=compiled, announce=announce, source=source))
 
 
 def _delivered(flows, R: np.ndarray, idx: dict[str, int], n_valid: int,
@@ -402,7 +436,8 @@ def simulate(
                     **{f"v{j + 1}": duty[j] for j in range(4)}},
         backend=built.origin if built.origin == "vm" else "compiled",
         model_hash=fingerprint, wall_time_s=wall,
-        info={"build": built.origin, "substeps": options.substeps, "samples": n_samples,
+        info={"build": built.origin, "codegen": loop_generator(options, built),
+              "substeps": options.substeps, "samples": n_samples,
               "pneumodel": __version__, "notes": notes, "driver": options.driver,
               "component_states": tuple(sym.name for sym in layout.component_state),
               "bench_rows": layout.bench_record_rows,

@@ -1,0 +1,176 @@
+"""The chunked closed loop of the thesis plant as branch-aware C (see :mod:`.branching`).
+
+The casadi functions of :mod:`.functions` stay the definition: this module prints *their*
+SX instructions (the controller sample, the plant step) into one C function with the loops
+written out, so the compiled library computes exactly what casadi's own C computes, bit for
+bit, but evaluates only the taken side of each branch (the open port's flow law, the taken
+regime of the orifice law) and computes parameter-only expressions once per call and
+valve-mode-only expressions once per sample.
+
+The library exports casadi's C API for external functions (``NAME``, ``NAME_work``,
+``NAME_sparsity_in`` ...), so :func:`casadi.external` and
+:class:`~pneumodel.codegen.compile.NativeCaller` load it like casadi's own output. Its
+signature is that of :func:`~pneumodel.codegen.functions.chunk_function` mapped over
+``runs`` independent runs (:func:`batch_chunk_function`): inputs ``X0[NX x K]``,
+``W[NI x N K]``, ``p[NP x K]``; outputs ``X_end[NX x K]``, ``R[NR x N K]`` (run r's samples are
+columns r N .. r N + N - 1).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+from functools import cache
+
+import casadi as ca
+
+from ..symbolic import symbols as S
+from . import branching
+from .functions import (
+    MODES,
+    UNROLL_MAX,
+    ModelOptions,
+    chunk_function,
+    controller_part_function,
+    step_function,
+    substep_function,
+)
+
+__all__ = ["supports", "batch_chunk_function", "chunk_source", "generator_fingerprint"]
+
+
+def supports(options: ModelOptions) -> bool:
+    """Whether the branch-aware generator covers ``options`` (the thesis plant, RK4 or
+    ETDRK4); the bench keeps casadi's generator."""
+    return options.plant == "thesis"
+
+
+@cache
+def batch_chunk_function(options: ModelOptions, n: int, runs: int) -> ca.Function:
+    """``runs`` independent chunks of ``n`` samples in one call (casadi's ``map``): the
+    definition (and the casadi VM fallback) of the batched library."""
+    if runs == 1:
+        return chunk_function(options, n)
+    one = chunk_function(options, n)
+    return one.map(f"{one.name()}_x{runs}", "serial", runs, [], [])
+
+
+@cache
+def generator_fingerprint() -> str:
+    """Hash of this generator's code (part of the compiled libraries' cache key)."""
+    text = inspect.getsource(branching) + inspect.getsource(inspect.getmodule(chunk_source))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _indent(lines: list[str], depth: int) -> str:
+    pad = "  " * depth
+    return "\n".join(pad + line for line in lines)
+
+
+def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str]]:
+    """C of one sample: (per-call statements, per-sample statements, guard count line).
+
+    Reads ``x`` (the state), ``wk`` (the sample's input column) and ``p`` (the run's
+    parameters); writes ``xn`` (the next state) and ``rk`` (the record column)."""
+    layout = options.layout
+    nc = len(layout.component_state)
+    if options.substeps <= UNROLL_MAX:
+        step = step_function(options)
+        e = branching.emit_body(step, ["x", "wk", "p"], ["xn", "rk"], {2: 0}, "s")
+        return e.hoisted[0], e.body, [f"/* {e.n_guards} guarded blocks per sample */"]
+    # Many substeps: the controller sample, then the substep loop (as the MX step does).
+    ctrl = branching.emit_body(controller_part_function(options), ["x", "wk", "p"],
+                               ["cn", "rc"], {2: 0}, "c")
+    # The substep reads only the plant part of p (its first N_PLANT entries).
+    sub = branching.emit_body(substep_function(options.integrator),
+                              ["sv", f"(rc + {MODES.start})", "(wk + 3)", "p", "(&h)"],
+                              ["sn"], {3: 0, 4: 0, 1: 1, 2: 1}, "q")
+    n_rec_ctrl = controller_part_function(options).size_out(1)[0]
+    t_s = layout.parameter_vector.index(S.T_s)
+    per_call = [f"const double h = p[{t_s}] / {branching.c_literal(float(options.substeps))};",
+                *ctrl.hoisted[0], *sub.hoisted[0]]
+    per_sample = [
+        f"double cn[{max(nc, 1)}], rc[{n_rec_ctrl}], sv[4], sn[4];",
+        "{", *("  " + s for s in ctrl.body), "}",
+        "memcpy(sv, x, sizeof sv);",
+        "{", *("  " + s for s in sub.hoisted[1]),
+        f"  for (int j = 0; j < {options.substeps}; ++j) {{",
+        *("    " + s for s in sub.body), "    memcpy(sv, sn, sizeof sv);", "  }", "}",
+        "memcpy(xn, sv, sizeof sv);",
+        *(f"xn[{4 + i}] = cn[{i}];" for i in range(nc)),
+        # rec = (s, w[0], rec_ctrl, c_next), as functions.step_function records it
+        *(f"rk[{i}] = x[{i}];" for i in range(4)), "rk[4] = wk[0];",
+        *(f"rk[{5 + i}] = rc[{i}];" for i in range(n_rec_ctrl)),
+        *(f"rk[{5 + n_rec_ctrl + i}] = cn[{i}];" for i in range(nc)),
+    ]
+    guards = f"/* {ctrl.n_guards} + {sub.n_guards} x {options.substeps} guarded blocks */"
+    return per_call, per_sample, [guards]
+
+
+def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
+    """C source of :func:`batch_chunk_function` ``(options, n, runs)`` (``runs = 1``: the
+    single-run chunk, same name and signature as :func:`chunk_function`)."""
+    if not supports(options):
+        raise branching.UnsupportedOperation(f"no branch-aware generator for {options}")
+    fn = batch_chunk_function(options, n, runs)
+    name = fn.name()
+    layout = options.layout
+    nx, ni, npar = layout.n_state, options.n_input, layout.n_param
+    nr = step_function(options).size_out(1)[0]
+    per_call, per_sample, note = _loop_body(options)
+    sizes = [(nx, runs), (ni, n * runs), (npar, runs)]
+    out_sizes = [(nx, runs), (nr, n * runs)]
+    sp = lambda rc: f"{{{rc[0]}, {rc[1]}, 1}}"  # noqa: E731 - casadi's dense pattern
+    lines = [
+        f"/* pneumodel branch-aware closed loop: {options.tag()}, {n} samples x {runs} runs.",
+        "   Generated from the casadi SX functions of pneumodel.codegen.functions; do not edit."
+        " */",
+        "#include <math.h>", "#include <string.h>",
+        "typedef long long int casadi_int;", branching.C_PRELUDE,
+        *(f"static const casadi_int pn_sp_in{i}[3] = {sp(s)};" for i, s in enumerate(sizes)),
+        *(f"static const casadi_int pn_sp_out{i}[3] = {sp(s)};"
+          for i, s in enumerate(out_sizes)),
+        f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
+        f"  double rscratch[{nr}];",
+        f"  for (casadi_int run = 0; run < {runs}; ++run) {{",
+        f"    const double* p = arg[2] + run * {npar};",
+        f"    const double* W = arg[1] + run * {n * ni};",
+        f"    double* R = res[1] ? res[1] + run * {n * nr} : 0;",
+        f"    double x[{nx}], xn[{nx}];",
+        f"    memcpy(x, arg[0] + run * {nx}, sizeof x);",
+        _indent(per_call, 2),
+        *("    " + s for s in note),
+        f"    for (casadi_int k = 0; k < {n}; ++k) {{",
+        f"      const double* wk = W + k * {ni};",
+        f"      double* rk = R ? R + k * {nr} : rscratch;",
+        "      {",
+        _indent(per_sample, 4),
+        "      }",
+        "      memcpy(x, xn, sizeof x);",
+        "    }",
+        f"    if (res[0]) memcpy(res[0] + run * {nx}, x, sizeof x);",
+        "  }",
+        "  (void)iw; (void)w; (void)mem;",
+        "  return 0;",
+        "}",
+        f"casadi_int {name}_n_in(void) {{ return 3; }}",
+        f"casadi_int {name}_n_out(void) {{ return 2; }}",
+        f"const casadi_int* {name}_sparsity_in(casadi_int i) {{",
+        "  return i == 0 ? pn_sp_in0 : i == 1 ? pn_sp_in1 : i == 2 ? pn_sp_in2 : 0; }",
+        f"const casadi_int* {name}_sparsity_out(casadi_int i) {{",
+        "  return i == 0 ? pn_sp_out0 : i == 1 ? pn_sp_out1 : 0; }",
+        f"const char* {name}_name_in(casadi_int i) {{",
+        '  return i == 0 ? "X0" : i == 1 ? "W" : i == 2 ? "p" : 0; }',
+        f"const char* {name}_name_out(casadi_int i) {{",
+        '  return i == 0 ? "X_end" : i == 1 ? "R" : 0; }',
+        f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
+        "casadi_int* sz_w) {",
+        "  if (sz_arg) *sz_arg = 3; if (sz_res) *sz_res = 2;",
+        "  if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0; return 0; }",
+        f"int {name}_checkout(void) {{ return 0; }}",
+        f"void {name}_release(int mem) {{ (void)mem; }}",
+        f"void {name}_incref(void) {{}}",
+        f"void {name}_decref(void) {{}}",
+        "",
+    ]
+    return "\n".join(lines)

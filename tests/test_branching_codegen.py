@@ -1,0 +1,214 @@
+"""The branch-aware C generator (pneumodel.codegen.branching / c_loop).
+
+It prints casadi's own SX instructions with guards and hoisting, so its results must be
+*bit for bit* those of casadi's C (and of the casadi VM), for every controller, both substep
+regimes (inlined and looped) and both integrators; batched runs must equal separate runs;
+untaken branches must not be evaluated (checked on the generated text); unsupported
+operations must fall back, never mistranslate.
+"""
+
+from __future__ import annotations
+
+import re
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pneumodel.codegen import branching, c_loop
+from pneumodel.codegen.compile import NativeCaller, build, compile_shared, compiler
+from pneumodel.codegen.functions import ModelOptions, chunk_function
+from pneumodel.simulation.inputs import initial_state, parameter_vector
+from pneumodel.simulation.runner import build_loop, loop_generator, prepare, simulate
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler")
+N = 400  # samples per chunk in these tests
+
+
+def _compile_source(text: str, name: str, tmp_path) -> str:
+    src = tmp_path / f"{name}.c"
+    src.write_text(text)
+    lib = tmp_path / f"{name}.so"
+    compile_shared(src, lib)
+    return str(lib)
+
+
+def _compile_fn(fn: ca.Function, tmp_path):
+    """An SX function printed by emit_body into a one-shot C function (inputs and outputs
+    dense), compiled and loaded as a casadi external."""
+    e = branching.emit_body(fn, [f"arg[{i}]" for i in range(fn.n_in())],
+                            [f"res[{i}]" for i in range(fn.n_out())])
+    name = fn.name()
+    sp_in = [f"static const casadi_int si{i}[3] = {{{fn.size1_in(i)}, {fn.size2_in(i)}, 1}};"
+             for i in range(fn.n_in())]
+    sp_out = [f"static const casadi_int so{i}[3] = {{{fn.size1_out(i)}, {fn.size2_out(i)}, 1}};"
+              for i in range(fn.n_out())]
+    text = "\n".join([
+        "#include <math.h>", "typedef long long int casadi_int;", branching.C_PRELUDE,
+        *sp_in, *sp_out,
+        f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int m) {{",
+        *e.body, "return 0; }",
+        f"casadi_int {name}_n_in(void) {{ return {fn.n_in()}; }}",
+        f"casadi_int {name}_n_out(void) {{ return {fn.n_out()}; }}",
+        f"const casadi_int* {name}_sparsity_in(casadi_int i) {{ const casadi_int* s[] = "
+        f"{{{', '.join(f'si{i}' for i in range(fn.n_in()))}}}; return s[i]; }}",
+        f"const casadi_int* {name}_sparsity_out(casadi_int i) {{ const casadi_int* s[] = "
+        f"{{{', '.join(f'so{i}' for i in range(fn.n_out()))}}}; return s[i]; }}",
+        f"int {name}_work(casadi_int* a, casadi_int* r, casadi_int* i, casadi_int* w) {{"
+        f" *a = {fn.n_in()}; *r = {fn.n_out()}; *i = 0; *w = 0; return 0; }}",
+    ])
+    return ca.external(name, _compile_source(text, name, tmp_path)), e
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_guarded_code_equals_casadi_bit_for_bit_including_nan_and_shared_nodes(tmp_path):
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    shared = ca.exp(x) * y  # used in one branch and outside: must be computed outside
+    deep = ca.sqrt(y - 1.0) / ca.log(x)  # NaN/inf off its branch: must not leak
+    inner = ca.if_else(y > 1.0, deep, ca.sin(shared))
+    out = ca.if_else(x > 0.5, inner, -shared) + 0.25 * shared
+    f = ca.Function("guarded", [x, y], [out, ca.if_else(x < y, x, y) * 2.0])
+    cf, e = _compile_fn(f, tmp_path)
+    assert e.n_guards >= 2
+    grid = [-2.0, -0.0, 0.0, 0.3, 0.5, 0.7, 1.0, 1.5, 3.0, np.nan, np.inf]
+    for xv in grid:
+        for yv in grid:
+            got, want = cf(xv, yv), f(xv, yv)
+            for g, w in zip(got, want):
+                assert _same_bits(g, w), (xv, yv, g, w)
+
+
+def test_untaken_branches_are_not_evaluated_in_the_thesis_loop():
+    """Every transcendental call of the thesis step (orifice law: log/exp/sqrt of the
+    subsonic branch) sits inside an ``if`` block: none runs unconditionally per sample."""
+    text = c_loop.chunk_source(ModelOptions("adrc", substeps=2), 8)
+    body = text[text.index("for (casadi_int k = 0"):]
+    base = None
+    for line in body.splitlines():
+        if base is None and line.strip().startswith("double s"):
+            base = len(line) - len(line.lstrip())  # indentation of the sample body
+        if re.search(r"\b(exp|log|sqrt|pow)\(", line):
+            assert len(line) - len(line.lstrip()) > base, line
+    # ... and each chamber's flow law is itself under a "valve pair open" guard.
+    assert body.count("if (") >= 2 * 2 * 4  # 2 substeps x 4 stages x both chambers, at least
+
+
+@pytest.mark.parametrize("controller", ["adrc", "smc", "eso-smc"])
+@pytest.mark.parametrize("refine", [1, 4])  # 2 substeps inlined, 8 as a loop
+def test_branching_loop_equals_casadi_loop_bit_for_bit(controller, refine, tmp_path):
+    sc, cfg, options, _ = prepare(controller, "contact", refine=refine)
+    layout, ts = options.layout, cfg.simulation.sample_time
+    p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), cfg.simulation,
+                         sc, cfg.bench)
+    X0 = initial_state(layout, cfg.parameters, sc, cfg.bench)
+    fn = chunk_function(options, N)
+    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
+                                            tmp_path))
+    theirs = build_loop(options, chunk=N, codegen="casadi")
+    theirs = NativeCaller(theirs.function, theirs.path)
+    # Start mid-run, at the wall contact, where all branches are exercised.
+    Xa = Xb = X0
+    for k0 in (0, int(0.25 / ts)):
+        W = np.vstack(sc.sample_inputs((k0 + np.arange(N)) * ts))
+        xa, ra = (o.copy() for o in ours(Xa, W, p))
+        xb, rb = (o.copy() for o in theirs(Xb, W, p))
+        assert _same_bits(ra, rb) and _same_bits(xa, xb)
+        Xa = Xb = xa.ravel()
+    vm = fn(X0, np.vstack(sc.sample_inputs(np.arange(N) * ts)), p)
+    first = ours(X0, np.vstack(sc.sample_inputs(np.arange(N) * ts)), p)
+    assert _same_bits(first[1], np.asarray(vm[1]))
+
+
+def test_etdrk4_thesis_loop_equals_casadi_bit_for_bit(tmp_path):
+    sc, cfg, options, _ = prepare("adrc", "free", settings={"integrator": "etdrk4"})
+    assert options.integrator == "etdrk4"
+    p = parameter_vector(options.layout, cfg.parameters, cfg.gains["adrc"].as_dict(),
+                         cfg.simulation, sc, cfg.bench)
+    X0 = initial_state(options.layout, cfg.parameters, sc, cfg.bench)
+    W = np.vstack(sc.sample_inputs(np.arange(N) * cfg.simulation.sample_time))
+    fn = chunk_function(options, N)
+    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
+                                            tmp_path))
+    ref = fn(X0, W, p)
+    got = ours(X0, W, p)
+    assert _same_bits(got[1], np.asarray(ref[1])) and _same_bits(got[0], np.asarray(ref[0]))
+
+
+def test_batched_runs_equal_separate_runs_bit_for_bit():
+    sc, cfg, options, _ = prepare("smc", "leak")
+    layout, ts = options.layout, cfg.simulation.sample_time
+    runs = 3
+    gains = cfg.gains["smc"].as_dict()
+    ps = [parameter_vector(layout, cfg.parameters, {**gains, "eta": gains["eta"] * f},
+                           cfg.simulation, sc, cfg.bench) for f in (0.5, 1.0, 2.0)]
+    X0 = initial_state(layout, cfg.parameters, sc, cfg.bench)
+    Ws = [np.vstack(sc.sample_inputs((k * N + np.arange(N)) * ts)) for k in range(runs)]
+    single = build_loop(options, chunk=N)
+    batch = build_loop(options, chunk=N, runs=runs)
+    assert batch.function.size_in(1) == (options.n_input, N * runs)
+    one, many = NativeCaller(single.function, single.path), NativeCaller(batch.function,
+                                                                         batch.path)
+    X_end, R = (o.copy() for o in many(np.column_stack([X0] * runs), np.hstack(Ws),
+                                       np.column_stack(ps)))
+    for r in range(runs):
+        x1, r1 = (o.copy() for o in one(X0, Ws[r], ps[r]))
+        assert _same_bits(R[:, r * N:(r + 1) * N], r1)
+        assert _same_bits(X_end[:, r], x1.ravel())
+    # The batched library's VM counterpart is casadi's map of the chunk: same numbers.
+    vm = batch.function if batch.origin == "vm" else c_loop.batch_chunk_function(options, N, runs)
+    assert _same_bits(np.asarray(vm(np.column_stack([X0] * runs), np.hstack(Ws),
+                                    np.column_stack(ps))[1]), R)
+
+
+def test_unsupported_operation_is_refused_and_build_falls_back(tmp_path, monkeypatch):
+    x = ca.SX.sym("x")
+    f = ca.Function("erfinv_fn", [x], [ca.erfinv(x)])
+    with pytest.raises(branching.UnsupportedOperation, match="no C form"):
+        branching.emit_body(f, ["a"], ["b"])
+    with pytest.raises(branching.UnsupportedOperation, match="not an SX function"):
+        branching.emit_body(chunk_function(ModelOptions("adrc", substeps=2), 4), ["a"], ["b"])
+    monkeypatch.setenv("PNEUMODEL_CACHE_DIR", str(tmp_path))
+
+    def failing() -> str:
+        raise branching.UnsupportedOperation("test: no C form")
+
+    g = ca.Function("fallback_fn", [x], [2 * x + 1])
+    with pytest.warns(RuntimeWarning, match="using casadi's generated C"):
+        built = build(g, "test-fallback", source=failing)
+    assert built.origin == "compiled" and float(built.function(3.0)) == 7.0
+
+
+def _short_free():
+    import dataclasses
+
+    from pneumodel.simulation.scenarios import get_scenario
+
+    return dataclasses.replace(get_scenario("free"), duration=0.03)
+
+
+def test_simulate_reports_its_generator_and_both_generators_agree(monkeypatch):
+    a = simulate("eso-smc", _short_free())
+    assert a.info["codegen"] == "branching"
+    monkeypatch.setenv("PNEUMODEL_CODEGEN", "casadi")
+    b = simulate("eso-smc", _short_free())
+    assert b.info["codegen"] == "casadi"
+    assert a.model_hash == b.model_hash  # the model is the same; only its code differs
+    for key in ("iae_position_m_s", "switches_per_second", "valve_excitations"):
+        assert a.metrics[key] == b.metrics[key]
+    assert _same_bits(a.trajectory["x"], b.trajectory["x"])
+    monkeypatch.setenv("PNEUMODEL_CODEGEN", "fast")
+    with pytest.raises(Exception, match="PNEUMODEL_CODEGEN = 'fast': allowed values"):
+        simulate("eso-smc", _short_free())
+
+
+def test_generator_is_in_the_cache_key():
+    options = ModelOptions("adrc", substeps=2)
+    ours = build_loop(options, chunk=N)
+    theirs = build_loop(options, chunk=N, codegen="casadi")
+    assert ours.path != theirs.path
+    assert loop_generator(options, ours) == "branching"
+    assert loop_generator(options, theirs, "casadi") == "casadi"
