@@ -48,17 +48,15 @@ import numpy as np
 import sympy as sp
 
 import pneumodel
-from pneumodel.codegen.compile import NativeCaller, build, compiler, generate_c
+from pneumodel.codegen.compile import NativeCaller, compiler, generate_c
 from pneumodel.codegen.functions import (
     N_PLANT,
     ModelOptions,
-    chunk_function,
-    model_fingerprint,
     step_function,
 )
 from pneumodel.parameters import Preset
 from pneumodel.simulation.inputs import initial_state, parameter_vector, sample_inputs
-from pneumodel.simulation.runner import CHUNK, MAX_TRAJECTORY_ROWS, prepare, simulate
+from pneumodel.simulation.runner import CHUNK, MAX_TRAJECTORY_ROWS, build_loop, prepare, simulate
 from pneumodel.simulation.scenarios import Scenario
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.closed_loop import controller_sample
@@ -188,7 +186,7 @@ def time_compiled(setup: RunSetup, repeats: int, n_keep: int) -> CompiledTiming:
         result = simulate(setup.options.controller, setup.scenario)
         sim_times.append(result.metrics["wall_time_s"])
 
-    built = build(chunk_function(setup.options, CHUNK), model_fingerprint(setup.options))
+    built = build_loop(setup.options)  # the package's default generator (branch-aware)
     if built.path is None:
         raise RuntimeError("the compiled build is unavailable (no C compiler?)")
     fn = NativeCaller(built.function, built.path)

@@ -218,6 +218,9 @@ def _build_parser() -> argparse.ArgumentParser:
     w.add_argument("sweep", type=Path, metavar="SWEEP.toml")
     w.add_argument("--out", type=Path, default=None,
                    help="output folder (default: runs/sweep-NAME)")
+    w.add_argument("--batch", type=int, default=None, metavar="K",
+                   help="runs of one scenario per compiled call (default 4; fewer when a "
+                        "local worker would idle); results do not depend on it")
     _add_executor_options(w)
     _add_common(w)
 
@@ -367,13 +370,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweeps.run import run_sweep
 
     require_scale()
+    if args.batch is not None and args.batch < 1:
+        raise InputError(f"--batch = {args.batch}: allowed range [1, inf) (integer)")
     sweep = load_sweep(args.sweep)
     out = args.out or Path("runs") / f"sweep-{sweep.name}"
     check_output_dir(out)
     with _progress() as report:
         on_run = None if report is None else (lambda d, t: report("sweep runs", d, t))
         paths = run_sweep(sweep, out, args.scheduler, args.workers, on_run, announce_compile,
-                          command=f"pneumodel sweep {args.sweep}")
+                          command=f"pneumodel sweep {args.sweep}",
+                          **({} if args.batch is None else {"batch": args.batch}))
     doc = json.loads(paths["summary"].read_text())
     print(f"wrote {paths['table']} ({doc['finished']} runs, {doc['failed']} failed, "
           f"{doc['runs_per_second']:.3g} runs/s) and {paths['summary']}")

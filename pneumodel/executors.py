@@ -123,12 +123,16 @@ def open_executor(scheduler: str | None = None, workers: int | None = None
 
 
 def run_all(fn: Callable[[Any], Any], tasks: Sequence[Any], executor: Executor,
-            progress: Callable[[int, int], None] | None = None) -> list[Any]:
+            progress: Callable[[int, int], None] | None = None,
+            sizes: Sequence[int] | None = None) -> list[Any]:
     """``[fn(task) for task in tasks]`` on ``executor``, in task order.
 
-    ``progress(done, total)`` after each completed task. Ctrl-C cancels what has not started
-    and raises :class:`Interrupted` with the finished results.
+    ``progress(done, total)`` after each completed task; with ``sizes`` (the runs in each
+    task) done and total count runs. Ctrl-C cancels what has not started and raises
+    :class:`Interrupted` with the finished results.
     """
+    weight = list(sizes) if sizes is not None else [1] * len(tasks)
+    total, done = sum(weight), 0
     results: dict[int, Any] = {}
     futures: dict[Future, int] = {}
     try:
@@ -136,8 +140,9 @@ def run_all(fn: Callable[[Any], Any], tasks: Sequence[Any], executor: Executor,
             futures[executor.submit(fn, task)] = i
         for future in as_completed(futures):
             results[futures[future]] = future.result()
+            done += weight[futures[future]]
             if progress is not None:
-                progress(len(results), len(tasks))
+                progress(done, total)
     except KeyboardInterrupt:
         for future, i in futures.items():
             if not future.cancel() and future.done() and future.exception() is None:

@@ -212,3 +212,67 @@ def test_generator_is_in_the_cache_key():
     assert ours.path != theirs.path
     assert loop_generator(options, ours) == "branching"
     assert loop_generator(options, theirs, "casadi") == "casadi"
+
+
+def test_simulate_batch_equals_separate_simulate_calls():
+    """Three scenarios (wall, leak, different durations) and two gain sets in one batch: each
+    result is exactly what simulate() returns alone."""
+    import dataclasses
+
+    from pneumodel.simulation.runner import RunRequest, simulate_batch
+    from pneumodel.simulation.scenarios import get_scenario
+
+    contact = dataclasses.replace(get_scenario("contact"), duration=0.045)
+    leak = dataclasses.replace(get_scenario("leak"), duration=0.03)
+    requests = [RunRequest("adrc", _short_free()), RunRequest("adrc", contact),
+                RunRequest("adrc", leak, gains={"omega_c": 2e4, "valve_threshold": 0.05})]
+    batch = simulate_batch(requests)
+    assert [r.info["batch"] for r in batch] == [3, 3, 3]
+    for req, got in zip(requests, batch):
+        alone = simulate(req.controller, req.scenario, gains=req.gains)
+        assert got.metrics.keys() == alone.metrics.keys()
+        for key, value in alone.metrics.items():
+            if key != "wall_time_s":
+                assert got.metrics[key] == value, key
+        for name in ("x", "p1", "mode2"):
+            assert _same_bits(got.trajectory[name], alone.trajectory[name])
+        assert got.model_hash == alone.model_hash
+
+
+def test_simulate_batch_reports_a_failing_run_and_keeps_the_others(tmp_path):
+    from pneumodel.parameters import InputError
+    from pneumodel.simulation.runner import RunRequest, SimulationFailure, simulate_batch
+
+    # The thesis scheme driven into the x = 0 stop fails at t = 0.040 s (test_bench_loop).
+    into_zero = tmp_path / "into-zero.toml"
+    into_zero.write_text('description = "into x = 0"\nduration = 0.06\nx0 = 0.05\n'
+                         '[reference]\nkind = "steps"\ntimes = [0.0]\npositions = [0.0]\n')
+    good = RunRequest("adrc", _short_free())
+    out = simulate_batch([good, RunRequest("adrc", into_zero), good])
+    assert isinstance(out[1], SimulationFailure), out[1]
+    assert 0.03 < out[1].t < 0.05 and set(out[1].state) == {"x", "v", "p1", "p2"}
+    alone = simulate("adrc", _short_free())
+    for r in (out[0], out[2]):
+        assert r.metrics["iae_position_m_s"] == alone.metrics["iae_position_m_s"]
+    with pytest.raises(InputError, match=r"requests\[1\]: its loop .* differs"):
+        simulate_batch([good, RunRequest("smc", _short_free())])
+
+
+def test_branching_valve_flow_equals_casadi_bit_for_bit(tmp_path):
+    from pneumodel.codegen.functions import N_PLANT, delivered_flow_function
+
+    n = 64
+    fn = delivered_flow_function(n)
+    ours = NativeCaller(fn, _compile_source(c_loop.flow_source(n), fn.name(), tmp_path))
+    sc, cfg, options, _ = prepare("adrc", "free")
+    p = parameter_vector(options.layout, cfg.parameters, cfg.gains["adrc"].as_dict(),
+                         cfg.simulation, sc, cfg.bench)[:N_PLANT]
+    rng = np.random.default_rng(3)
+    modes = rng.choice([-1.0, 0.0, 1.0], size=(1, 2 * n))
+    # Pressures across every regime: below p_atm, choked, subsonic, linear tail, above supply.
+    pres = rng.uniform(0.5e5, 8e5, size=(1, 2 * n))
+    pres[0, :6] = [1.01325e5, 6e5, 6.5e5, 1.0e5 * 1.0005, 2e5, 7e5]
+    got = ours(modes, pres, p)[0]
+    want = np.asarray(fn(modes, pres, p))
+    assert _same_bits(got, want)
+    assert np.all(got[modes == 0] == 0) and np.any(got > 0) and np.any(got < 0)

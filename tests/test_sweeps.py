@@ -116,10 +116,46 @@ def test_ctrl_c_keeps_the_finished_rows(sweep_file, tmp_path, monkeypatch, capsy
 
     monkeypatch.setattr(run, "run_point", third_is_interrupted)
     out = tmp_path / "o"
-    assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1"]) == 130
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
+                 "--batch", "1"]) == 130
     assert "finished rows are in results.parquet" in capsys.readouterr().err
     assert len(pd.read_parquet(out / "results.parquet")) == 2
     assert json.loads((out / "sweep.json").read_text())["complete"] is False
+
+
+def test_ctrl_c_during_batches_keeps_the_finished_batches(sweep_file, tmp_path, monkeypatch,
+                                                          capsys):
+    import pneumodel.sweeps.run as run
+
+    calls = []
+    original = run.run_batch
+
+    def second_is_interrupted(tasks):
+        calls.append(len(tasks))
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return original(tasks)
+
+    monkeypatch.setattr(run, "run_batch", second_is_interrupted)
+    out = tmp_path / "o"
+    assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
+                 "--batch", "3"]) == 130
+    assert calls == [3, 2]  # adrc's 5 points as 3 + 2, then smc's
+    t = pd.read_parquet(out / "results.parquet")
+    assert t["run"].tolist() == [0, 1, 2] and (t["controller"] == "adrc").all()
+
+
+def test_batched_sweep_equals_run_by_run(sweep_file, tmp_path):
+    """Runs batched 4 per compiled call give the same table, byte for byte, as one by one
+    (the batch size is not an input of the results)."""
+    one = _run(sweep_file, tmp_path / "one", "--workers", "1", "--batch", "1")
+    four = _run(sweep_file, tmp_path / "four", "--workers", "1", "--batch", "4")
+    assert (four / "results.parquet").read_bytes() == (one / "results.parquet").read_bytes()
+    assert json.loads((four / "sweep.json").read_text())["runs_per_call"] == 4
+    assert json.loads((one / "sweep.json").read_text())["runs_per_call"] == 1
+    assert main(["sweep", str(sweep_file), "--out", str(tmp_path / "bad"), "--batch",
+                 "0"]) == 2
+    assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize(

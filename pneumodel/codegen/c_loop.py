@@ -32,11 +32,14 @@ from .functions import (
     ModelOptions,
     chunk_function,
     controller_part_function,
+    delivered_flow_function,
     step_function,
     substep_function,
+    valve_flow_function,
 )
 
-__all__ = ["supports", "batch_chunk_function", "chunk_source", "generator_fingerprint"]
+__all__ = ["supports", "batch_chunk_function", "chunk_source", "flow_source",
+           "generator_fingerprint"]
 
 
 def supports(options: ModelOptions) -> bool:
@@ -107,6 +110,68 @@ def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str]]:
     return per_call, per_sample, [guards]
 
 
+def _api(name: str, n_in: int, n_out: int, sizes: list[tuple[int, int]],
+         names_in: tuple[str, ...], names_out: tuple[str, ...]) -> list[str]:
+    """casadi's external-function API around the function ``name`` (dense in/outputs)."""
+    sp = lambda rc: f"{{{rc[0]}, {rc[1]}, 1}}"  # noqa: E731 - casadi's dense pattern
+    def pick(prefix: str, k: int) -> str:
+        return " : ".join(f"i == {i} ? {prefix}{i}" for i in range(k)) + " : 0"
+
+    def text(names: tuple[str, ...]) -> str:
+        return " : ".join(f'i == {i} ? "{v}"' for i, v in enumerate(names)) + " : 0"
+
+    return [
+        *(f"static const casadi_int pn_sp_in{i}[3] = {sp(s)};"
+          for i, s in enumerate(sizes[:n_in])),
+        *(f"static const casadi_int pn_sp_out{i}[3] = {sp(s)};"
+          for i, s in enumerate(sizes[n_in:])),
+        f"casadi_int {name}_n_in(void) {{ return {n_in}; }}",
+        f"casadi_int {name}_n_out(void) {{ return {n_out}; }}",
+        f"const casadi_int* {name}_sparsity_in(casadi_int i) {{ return "
+        f"{pick('pn_sp_in', n_in)}; }}",
+        f"const casadi_int* {name}_sparsity_out(casadi_int i) {{ return "
+        f"{pick('pn_sp_out', n_out)}; }}",
+        f"const char* {name}_name_in(casadi_int i) {{ return {text(names_in)}; }}",
+        f"const char* {name}_name_out(casadi_int i) {{ return {text(names_out)}; }}",
+        f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
+        "casadi_int* sz_w) {",
+        f"  if (sz_arg) *sz_arg = {n_in}; if (sz_res) *sz_res = {n_out};",
+        "  if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0; return 0; }",
+        f"int {name}_checkout(void) {{ return 0; }}",
+        f"void {name}_release(int mem) {{ (void)mem; }}",
+        f"void {name}_incref(void) {{}}",
+        f"void {name}_decref(void) {{}}",
+        "",
+    ]
+
+
+def flow_source(n: int) -> str:
+    """C source of :func:`~pneumodel.codegen.functions.delivered_flow_function` ``(n)``:
+    the valve flow law at 2n (mode, pressure) pairs, branch-aware (a closed valve pair and
+    the untaken regimes of the orifice law cost nothing)."""
+    fn = delivered_flow_function(n)
+    name = fn.name()
+    e = branching.emit_body(valve_flow_function(), ["(M + i)", "(P + i)", "pp"], ["(Q + i)"],
+                            {2: 0}, "f")
+    return "\n".join([
+        f"/* pneumodel branch-aware valve flow at {2 * n} points; do not edit. */",
+        "#include <math.h>", "typedef long long int casadi_int;", branching.C_PRELUDE,
+        f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
+        "  const double *M = arg[0], *P = arg[1], *pp = arg[2];",
+        "  double* Q = res[0];",
+        "  if (!Q) return 0;",
+        _indent(e.hoisted[0], 1),
+        f"  for (casadi_int i = 0; i < {2 * n}; ++i) {{",
+        _indent(e.body, 2),
+        "  }",
+        "  (void)iw; (void)w; (void)mem;",
+        "  return 0;",
+        "}",
+        *_api(name, 3, 1, [(1, 2 * n), (1, 2 * n), (fn.size1_in(2), 1), (1, 2 * n)],
+              ("modes", "p", "p_plant"), ("q",)),
+    ])
+
+
 def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
     """C source of :func:`batch_chunk_function` ``(options, n, runs)`` (``runs = 1``: the
     single-run chunk, same name and signature as :func:`chunk_function`)."""
@@ -120,16 +185,12 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
     per_call, per_sample, note = _loop_body(options)
     sizes = [(nx, runs), (ni, n * runs), (npar, runs)]
     out_sizes = [(nx, runs), (nr, n * runs)]
-    sp = lambda rc: f"{{{rc[0]}, {rc[1]}, 1}}"  # noqa: E731 - casadi's dense pattern
     lines = [
         f"/* pneumodel branch-aware closed loop: {options.tag()}, {n} samples x {runs} runs.",
         "   Generated from the casadi SX functions of pneumodel.codegen.functions; do not edit."
         " */",
         "#include <math.h>", "#include <string.h>",
         "typedef long long int casadi_int;", branching.C_PRELUDE,
-        *(f"static const casadi_int pn_sp_in{i}[3] = {sp(s)};" for i, s in enumerate(sizes)),
-        *(f"static const casadi_int pn_sp_out{i}[3] = {sp(s)};"
-          for i, s in enumerate(out_sizes)),
         f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
         f"  double rscratch[{nr}];",
         f"  for (casadi_int run = 0; run < {runs}; ++run) {{",
@@ -153,24 +214,6 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
         "  (void)iw; (void)w; (void)mem;",
         "  return 0;",
         "}",
-        f"casadi_int {name}_n_in(void) {{ return 3; }}",
-        f"casadi_int {name}_n_out(void) {{ return 2; }}",
-        f"const casadi_int* {name}_sparsity_in(casadi_int i) {{",
-        "  return i == 0 ? pn_sp_in0 : i == 1 ? pn_sp_in1 : i == 2 ? pn_sp_in2 : 0; }",
-        f"const casadi_int* {name}_sparsity_out(casadi_int i) {{",
-        "  return i == 0 ? pn_sp_out0 : i == 1 ? pn_sp_out1 : 0; }",
-        f"const char* {name}_name_in(casadi_int i) {{",
-        '  return i == 0 ? "X0" : i == 1 ? "W" : i == 2 ? "p" : 0; }',
-        f"const char* {name}_name_out(casadi_int i) {{",
-        '  return i == 0 ? "X_end" : i == 1 ? "R" : 0; }',
-        f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
-        "casadi_int* sz_w) {",
-        "  if (sz_arg) *sz_arg = 3; if (sz_res) *sz_res = 2;",
-        "  if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0; return 0; }",
-        f"int {name}_checkout(void) {{ return 0; }}",
-        f"void {name}_release(int mem) {{ (void)mem; }}",
-        f"void {name}_incref(void) {{}}",
-        f"void {name}_decref(void) {{}}",
-        "",
+        *_api(name, 3, 2, [*sizes, *out_sizes], ("X0", "W", "p"), ("X_end", "R")),
     ]
     return "\n".join(lines)

@@ -291,6 +291,17 @@ FLOW_LAYOUT = "modes, p: 1 x 2n, chamber 1's n samples then chamber 2's"
 
 
 @cache
+def valve_flow_function() -> ca.Function:
+    """The valve flow into a chamber, SX: ``(mode, p, p_plant[N_PLANT]) -> q`` [kg/s]."""
+    mode, p, pp = ca.SX.sym("mode"), ca.SX.sym("p"), ca.SX.sym("p_plant", N_PLANT)
+    mapping = {sym: pp[i] for i, sym in enumerate(S.PLANT_VECTOR)}
+    mapping.update({S.mode1: mode, S.p1: p})
+    prog = Program()
+    q = program_to_casadi(prog, [chamber_flow(S.mode1, S.p1, prog, "1")], mapping)[0]
+    return ca.Function("valve_flow", [mode, p, pp], [q])
+
+
+@cache
 def delivered_flow_function(n: int) -> ca.Function:
     """Valve flows into both chambers at the recorded samples: ``(modes[1 x 2n], p[1 x 2n],
     p_plant[N_PLANT]) -> q[1 x 2n]`` [kg/s], the orifice law (22)-(25) of the plant at each
@@ -298,13 +309,7 @@ def delivered_flow_function(n: int) -> ca.Function:
 
     Chamber 1's n samples come first, then chamber 2's: two adjacent rows of a C-ordered
     record are then passed without a copy."""
-    mode, p, pp = ca.SX.sym("mode"), ca.SX.sym("p"), ca.SX.sym("p_plant", N_PLANT)
-    mapping = {sym: pp[i] for i, sym in enumerate(S.PLANT_VECTOR)}
-    mapping.update({S.mode1: mode, S.p1: p})
-    prog = Program()
-    q = program_to_casadi(prog, [chamber_flow(S.mode1, S.p1, prog, "1")], mapping)[0]
-    one = ca.Function("valve_flow", [mode, p, pp], [q])
-    many = one.map(2 * n)
+    many = valve_flow_function().map(2 * n)
     M, Pm, Pp = ca.MX.sym("modes", 1, 2 * n), ca.MX.sym("p", 1, 2 * n), ca.MX.sym("p_plant",
                                                                                   N_PLANT)
     return ca.Function(f"pneumodel_valve_flow_{n}", [M, Pm, Pp],

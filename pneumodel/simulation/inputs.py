@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 import sympy as sp
@@ -113,6 +113,14 @@ def parameter_vector(
 
 def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     """Desired pressures for F_D = 0 [Pa]: the initial chamber pressures of every scenario."""
+    return _zero_force_pressures(parameters)
+
+
+@lru_cache(maxsize=256)
+def _zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
+    # sympy's exact substitution (~10 ms) is kept, not a lambdified float formula, so the
+    # initial states stay bit for bit what they were; repeated plants (batches, tuning,
+    # sweeps) are answered from the cache.
     p1d, p2d = desired_pressures_unclamped(sp.Integer(0))
     subs = {**{S.PRIMITIVE[n]: v for n, v in parameters.as_dict().items()},
             **{S.DERIVED[n]: v for n, v in derived_constants(parameters).items()

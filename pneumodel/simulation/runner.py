@@ -6,7 +6,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -340,107 +340,220 @@ def simulate(
     ------
     InputError on bad input; SimulationFailure on NaN/inf or a state out of physical bounds.
     """
-    sc, cfg, options, notes = prepare(controller, scenario, preset, params, gains, settings,
-                                      refine)
-    sim = cfg.simulation
-    layout = options.layout
-    fingerprint = model_fingerprint(options)
-    chunk = chunk_length(options, sim.sample_time)
-    built = build_loop(options, compiled, announce, chunk)
+    run = _Run(controller, *prepare(controller, scenario, preset, params, gains, settings,
+                                    refine), refine, window)
+    built = build_loop(run.options, compiled, announce, run.chunk)
     fn = _caller(built)
-    flow_built = _built(f"flows {compiled}", lambda: build(
-        delivered_flow_function(CHUNK), delivered_flow_fingerprint(), compiled=compiled,
-        announce=announce))
-    flows = _caller(flow_built)
-
-    ts = sim.sample_time
-    n_samples = int(round(sc.duration / ts))
-    p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim, sc,
-                         cfg.bench)
-    X = initial_state(layout, cfg.parameters, sc, cfg.bench)
-    noise = sensor_noise(cfg.bench, n_samples) if layout.bench else None
-    names = layout.record_names
-    idx = {n: i for i, n in enumerate(names)}
-    acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps,
-                             sc.mean_error_window, names)
-    stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
-    kept: list[np.ndarray] = []
-    in_window: list[np.ndarray] = []
-    duty_bin = max(DUTY_BIN, DUTY_MIN_SAMPLES * ts)
-    n_bins = int(math.ceil(n_samples * ts / duty_bin - 1e-9))
-    duty = np.zeros((4, n_bins))
-    bin_count = np.zeros(n_bins)
-    stroke, p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
-
-    quad_before = (0.0, 0.0)
-    last_sample = None
+    flows = _flow_caller(compiled, announce)
     start = time.perf_counter()
-    for k0 in range(0, n_samples, chunk):
-        n_valid = min(chunk, n_samples - k0)
+    for k0 in range(0, run.n_samples, run.chunk):
+        W = run.inputs(k0)
+        X_end, R = fn(run.X, W, run.p)
+        run.consume(k0, W, X_end, R, flows)
+        if progress is not None:
+            progress(min(k0 + run.chunk, run.n_samples), run.n_samples)
+    return run.result(built, time.perf_counter() - start)
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """One run of a :func:`simulate_batch`: the arguments of :func:`simulate`."""
+
+    controller: str
+    scenario: str | Scenario
+    preset: Preset | None = None
+    params: Mapping[str, float] | None = None
+    gains: Mapping[str, float | str] | None = None
+    settings: Mapping[str, object] | None = None
+    refine: int = 1
+
+
+def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
+                   progress: Callable[[int, int], None] | None = None,
+                   announce: Callable[[str], None] | None = None,
+                   ) -> list[SimulationResult | SimulationFailure]:
+    """Simulate K runs in lockstep: one compiled call advances all of them by a chunk.
+
+    The runs may differ in gains, parameters and scenario (inputs, duration), not in the
+    structure of the loop: every request must give the same :class:`ModelOptions`
+    (controller, driver, substeps, plant ...) and the same sample time. Each result is what
+    :func:`simulate` returns for the same request, number for number (tested); its
+    ``wall_time_s`` is the batch's wall time divided by K. A run that fails gives its
+    :class:`SimulationFailure` in its place and the others go on.
+
+    Raises
+    ------
+    InputError on bad input or on requests whose loops differ in structure.
+    """
+    if not requests:
+        return []
+    runs = [_Run(r.controller, *prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
+                                        r.settings, r.refine), r.refine, None)
+            for r in requests]
+    first = runs[0]
+    for i, run in enumerate(runs[1:], start=1):
+        if run.options != first.options or run.ts != first.ts:
+            raise InputError(
+                f"requests[{i}]: its loop ({run.options.tag()}, T_s = {run.ts:g} s) differs "
+                f"from requests[0]'s ({first.options.tag()}, T_s = {first.ts:g} s); a batch "
+                f"runs one compiled loop: split the batch by structure")
+    k = len(runs)
+    built = build_loop(first.options, compiled, announce, first.chunk, runs=k)
+    fn = _caller(built)
+    flows = _flow_caller(compiled, announce)
+    outcome: list[SimulationResult | SimulationFailure | None] = [None] * k
+    total = max(run.n_samples for run in runs)
+    start = time.perf_counter()
+    for k0 in range(0, total, first.chunk):
+        # Finished or failed runs ride along on zero inputs (their columns are discarded).
+        Ws = [run.inputs(k0) if outcome[i] is None and k0 < run.n_samples else
+              np.zeros((first.options.n_input, first.chunk)) for i, run in enumerate(runs)]
+        X_end, R = fn(np.column_stack([run.X for run in runs]), np.hstack(Ws),
+                      np.column_stack([run.p for run in runs]))
+        for i, run in enumerate(runs):
+            if outcome[i] is not None or k0 >= run.n_samples:
+                continue
+            cols = slice(i * first.chunk, (i + 1) * first.chunk)
+            try:
+                run.consume(k0, Ws[i], X_end[:, i], R[:, cols], flows)
+            except SimulationFailure as failure:
+                outcome[i] = failure
+        if progress is not None:
+            progress(min(k0 + first.chunk, total), total)
+    wall = (time.perf_counter() - start) / k
+    for i, run in enumerate(runs):
+        if outcome[i] is None:
+            outcome[i] = run.result(built, wall, batch=k)
+    return outcome  # type: ignore[return-value]
+
+
+def _flow_caller(compiled: bool, announce: Callable[[str], None] | None,
+                 codegen: str | None = None):
+    """The compiled valve-flow function of the delivered-effort metric."""
+    from ..codegen import c_loop
+
+    choice = codegen_choice(codegen)
+    fingerprint, source = delivered_flow_fingerprint(), None
+    if choice == "branching":
+        fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
+        source = lambda: c_loop.flow_source(CHUNK)  # noqa: E731
+    flow_built = _built(f"flows {compiled} {choice}", lambda: build(
+        delivered_flow_function(CHUNK), fingerprint, compiled=compiled, announce=announce,
+        source=source))
+    return _caller(flow_built)
+
+
+class _Run:
+    """One run's inputs, checks and accumulators: it consumes the records of its chunks and
+    assembles the :class:`SimulationResult` (shared by :func:`simulate` and
+    :func:`simulate_batch`, so a batched run is processed exactly as a single one)."""
+
+    def __init__(self, controller: str, sc: Scenario, cfg: Preset, options: ModelOptions,
+                 notes: list[str], refine: int, window: tuple[float, float] | None) -> None:
+        self.controller, self.sc, self.cfg, self.options = controller, sc, cfg, options
+        self.notes, self.refine, self.window = notes, refine, window
+        sim = cfg.simulation
+        layout = self.layout = options.layout
+        self.ts = ts = sim.sample_time
+        self.chunk = chunk_length(options, ts)
+        self.n_samples = n_samples = int(round(sc.duration / ts))
+        self.p = parameter_vector(layout, cfg.parameters, cfg.gains[controller].as_dict(), sim,
+                                  sc, cfg.bench)
+        self.X = initial_state(layout, cfg.parameters, sc, cfg.bench)
+        self.noise = sensor_noise(cfg.bench, n_samples) if layout.bench else None
+        self.names = names = layout.record_names
+        self.idx = {n: i for i, n in enumerate(names)}
+        self.acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps,
+                                      sc.mean_error_window, names)
+        self.stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
+        self.kept: list[np.ndarray] = []
+        self.in_window: list[np.ndarray] = []
+        self.duty_bin = max(DUTY_BIN, DUTY_MIN_SAMPLES * ts)
+        self.n_bins = int(math.ceil(n_samples * ts / self.duty_bin - 1e-9))
+        self.duty = np.zeros((4, self.n_bins))
+        self.bin_count = np.zeros(self.n_bins)
+        self.stroke, self.p_max = cfg.parameters.stroke, 100 * cfg.parameters.p_supply
+        self.quad_before = (0.0, 0.0)
+        self.last_sample: np.ndarray | None = None
+
+    def inputs(self, k0: int) -> np.ndarray:
+        """The per-sample inputs of the chunk starting at sample ``k0`` (n_input x chunk)."""
+        chunk = self.chunk
+        W = sample_inputs(self.sc, (k0 + np.arange(chunk)) * self.ts)
+        if self.noise is not None:
+            n_valid = min(chunk, self.n_samples - k0)
+            W = np.vstack([W, np.pad(self.noise[:, k0:k0 + n_valid],
+                                     ((0, 0), (0, chunk - n_valid)))])
+        return W
+
+    def consume(self, k0: int, W: np.ndarray, X_end, R, flows) -> None:
+        """Check and accumulate the records ``R`` of the chunk at ``k0``; keep ``X_end``.
+
+        Raises SimulationFailure (with time and state) on a non-physical or non-finite one."""
+        ts, chunk, idx, layout = self.ts, self.chunk, self.idx, self.layout
+        n_valid = min(chunk, self.n_samples - k0)
         t = (k0 + np.arange(chunk)) * ts
-        W = sample_inputs(sc, t)
-        if noise is not None:
-            W = np.vstack([W, np.pad(noise[:, k0:k0 + n_valid], ((0, 0), (0, chunk - n_valid)))])
-        X_end, R = fn(X, W, p)
         # One row per recorded quantity, contiguous: the checks and metrics read whole rows.
         R = np.ascontiguousarray(R[:, :n_valid])
         leaking = (W[3, :n_valid] != 0.0) | (W[4, :n_valid] != 0.0)
-        _check_chunk(R, k0, ts, stroke, p_max, names, cfg.parameters.p_atm, leaking,
-                     last_sample)
-        last_sample = R[:, -1].copy()
+        _check_chunk(R, k0, ts, self.stroke, self.p_max, self.names, self.cfg.parameters.p_atm,
+                     leaking, self.last_sample)
+        self.last_sample = R[:, -1].copy()
         if layout.bench:
             # The bench integrates the delivered flow and the supply draw with the plant:
             # their increments per sample are exact means over the sample.
-            delivered, supply = _bench_flows(R, idx, quad_before, ts)
-            quad_before = (float(R[idx["m_supply"], -1]), float(R[idx["m_effort"], -1]))
-            acc.update(k0, R, delivered, supply_flow=supply)
+            delivered, supply = _bench_flows(R, idx, self.quad_before, ts)
+            self.quad_before = (float(R[idx["m_supply"], -1]), float(R[idx["m_effort"], -1]))
+            self.acc.update(k0, R, delivered, supply_flow=supply)
         else:
             # The flow the valves deliver at each sample's measured pressure (the same law as
             # the plant): the effort a valve can actually spend, beside the commanded u.
-            acc.update(k0, R, _delivered(flows, R, idx, n_valid, p[:N_PLANT]))
-        first = (-k0) % stride
-        kept.append(np.vstack([t[:n_valid][first::stride], R[:, first::stride]]))
-        if window is not None:
+            self.acc.update(k0, R, _delivered(flows, R, idx, n_valid, self.p[:N_PLANT]))
+        first = (-k0) % self.stride
+        self.kept.append(np.vstack([t[:n_valid][first::self.stride], R[:, first::self.stride]]))
+        if self.window is not None:
             # Half a sample of tolerance: k * T_s may round just below a window edge.
-            sel = (t[:n_valid] >= window[0] - ts / 2) & (t[:n_valid] < window[1] - ts / 2)
+            sel = (t[:n_valid] >= self.window[0] - ts / 2) & \
+                (t[:n_valid] < self.window[1] - ts / 2)
             if np.any(sel):
-                in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
-        bins = np.minimum(((k0 + np.arange(n_valid)) * ts / duty_bin).astype(np.int64),
-                          n_bins - 1)
+                self.in_window.append(np.vstack([t[:n_valid][sel], R[:, sel]]))
+        bins = np.minimum(((k0 + np.arange(n_valid)) * ts / self.duty_bin).astype(np.int64),
+                          self.n_bins - 1)
         states = valve_states(R[idx["mode1"]], R[idx["mode2"]])
         for j in range(4):
-            duty[j] += np.bincount(bins, weights=states[j], minlength=n_bins)
-        bin_count += np.bincount(bins, minlength=n_bins)
-        X = np.asarray(X_end).ravel()
-        if n_valid == chunk and not np.all(np.isfinite(X)):
-            state = dict(zip(layout.state_names[:4], map(float, X[:4])))
+            self.duty[j] += np.bincount(bins, weights=states[j], minlength=self.n_bins)
+        self.bin_count += np.bincount(bins, minlength=self.n_bins)
+        self.X = np.array(X_end, dtype=float).ravel()
+        if n_valid == chunk and not np.all(np.isfinite(self.X)):
+            state = dict(zip(layout.state_names[:4], map(float, self.X[:4])))
             raise SimulationFailure((k0 + chunk) * ts, state, "non-finite value")
-        if progress is not None:
-            progress(k0 + n_valid, n_samples)
-    wall = time.perf_counter() - start
 
-    traj_arr = np.hstack(kept)
-    trajectory = {"t": traj_arr[0]}
-    trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(names)})
-    duty /= np.maximum(bin_count, 1)
-    metrics = acc.result()
-    metrics["wall_time_s"] = wall
-    window_data: dict[str, np.ndarray] = {}
-    if in_window:
-        w_arr = np.hstack(in_window)
-        window_data = {"t": w_arr[0], **{n: w_arr[i + 1] for i, n in enumerate(names)}}
-    return SimulationResult(
-        controller=controller, scenario=sc, preset=cfg, refine=refine, metrics=metrics,
-        trajectory=trajectory, window=window_data,
-        valve_duty={"t": (np.arange(n_bins) + 0.5) * duty_bin, "bin": duty_bin,
-                    **{f"v{j + 1}": duty[j] for j in range(4)}},
-        backend=built.origin if built.origin == "vm" else "compiled",
-        model_hash=fingerprint, wall_time_s=wall,
-        info={"build": built.origin, "codegen": loop_generator(options, built),
-              "substeps": options.substeps, "samples": n_samples,
-              "pneumodel": __version__, "notes": notes, "driver": options.driver,
-              "component_states": tuple(sym.name for sym in layout.component_state),
-              "bench_rows": layout.bench_record_rows,
-              "plugins": plugin_paths(),
-              "substeps_chosen": "given" if sim.substeps is not None else "stability bound"},
-    )
+    def result(self, built: BuildResult, wall: float, batch: int = 1) -> SimulationResult:
+        """The run's result (after its last chunk); ``wall`` [s] is its share of the loop."""
+        names, layout, options, sim = self.names, self.layout, self.options, self.cfg.simulation
+        traj_arr = np.hstack(self.kept)
+        trajectory = {"t": traj_arr[0]}
+        trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(names)})
+        duty = self.duty / np.maximum(self.bin_count, 1)
+        metrics = self.acc.result()
+        metrics["wall_time_s"] = wall
+        window_data: dict[str, np.ndarray] = {}
+        if self.in_window:
+            w_arr = np.hstack(self.in_window)
+            window_data = {"t": w_arr[0], **{n: w_arr[i + 1] for i, n in enumerate(names)}}
+        return SimulationResult(
+            controller=self.controller, scenario=self.sc, preset=self.cfg, refine=self.refine,
+            metrics=metrics, trajectory=trajectory, window=window_data,
+            valve_duty={"t": (np.arange(self.n_bins) + 0.5) * self.duty_bin,
+                        "bin": self.duty_bin, **{f"v{j + 1}": duty[j] for j in range(4)}},
+            backend=built.origin if built.origin == "vm" else "compiled",
+            model_hash=model_fingerprint(options), wall_time_s=wall,
+            info={"build": built.origin, "codegen": loop_generator(options, built),
+                  "batch": batch, "substeps": options.substeps, "samples": self.n_samples,
+                  "pneumodel": __version__, "notes": self.notes, "driver": options.driver,
+                  "component_states": tuple(sym.name for sym in layout.component_state),
+                  "bench_rows": layout.bench_record_rows,
+                  "plugins": plugin_paths(),
+                  "substeps_chosen": "given" if sim.substeps is not None
+                  else "stability bound"},
+        )

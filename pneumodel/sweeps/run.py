@@ -11,6 +11,8 @@ workers (the runs are deterministic and kept in task order).
 from __future__ import annotations
 
 import json
+import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +23,7 @@ import numpy as np
 
 from ..executors import Interrupted, open_executor, run_all
 from ..io import atomic_write_text
+from ..parameters import InputError
 from ..simulation.scenarios import Scenario
 from .files import Sweep
 
@@ -70,23 +73,76 @@ def metric_columns(metrics: dict[str, Any] | None, n_steps: int) -> dict[str, An
 
 def run_point(task: PointTask) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
     """Simulate one run (top level: executors pickle it); a failure is a row."""
-    from ..simulation.runner import SimulationFailure, prepare, simulate
+    from ..simulation.runner import SimulationFailure, simulate
+
+    try:
+        r = simulate(task.controller, task.scenario, task.preset, task.params, task.gains,
+                     task.settings)
+    except SimulationFailure as exc:
+        return _row(task, exc)
+    return _row(task, r)
+
+
+#: Runs per compiled call (:func:`run_batch`) unless ``pneumodel sweep --batch`` says.
+BATCH_RUNS = 4
+
+
+def run_batch(tasks: tuple[PointTask, ...]) -> list[tuple[dict[str, Any],
+                                                          dict[str, np.ndarray] | None]]:
+    """Simulate several runs with one compiled loop per loop structure (top level:
+    executors pickle it): :func:`pneumodel.simulation.runner.simulate_batch`, whose results
+    are those of :func:`run_point` number for number. Rows come back in task order."""
+    from ..simulation.runner import RunRequest, prepare, simulate_batch
+
+    if len(tasks) == 1:
+        return [run_point(tasks[0])]
+    by_loop: dict[tuple, list[int]] = {}
+    for i, t in enumerate(tasks):
+        _, cfg, options, _ = prepare(t.controller, t.scenario, t.preset, t.params, t.gains,
+                                     t.settings)
+        by_loop.setdefault((options, cfg.simulation.sample_time), []).append(i)
+    out: list = [None] * len(tasks)
+    for members in by_loop.values():
+        results = simulate_batch([RunRequest(tasks[i].controller, tasks[i].scenario,
+                                             tasks[i].preset, tasks[i].params, tasks[i].gains,
+                                             tasks[i].settings) for i in members])
+        for i, result in zip(members, results):
+            out[i] = _row(tasks[i], result)
+    return out
+
+
+def batches_of(tasks: list[PointTask], size: int) -> list[tuple[PointTask, ...]]:
+    """Consecutive runs of the same gain set, controller and scenario, ``size`` at most per
+    batch (the design points of one scenario usually share one loop structure)."""
+    batches: list[list[PointTask]] = []
+    for t in tasks:
+        last = batches[-1] if batches else None
+        if last and len(last) < size and (last[0].gain_set, last[0].controller,
+                                          last[0].scenario.name) == \
+                (t.gain_set, t.controller, t.scenario.name):
+            last.append(t)
+        else:
+            batches.append([t])
+    return [tuple(b) for b in batches]
+
+
+def _row(task: PointTask, result) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+    """A run's row (and resampled trajectory) from its SimulationResult or failure."""
+    from ..simulation.runner import SimulationFailure, prepare
 
     n_steps = len(task.scenario.reference_steps)
     row: dict[str, Any] = {"run": task.run, "point": task.point, "gain_set": task.gain_set,
                            "controller": task.controller, "scenario": task.scenario.name,
                            **task.inputs}
-    try:
-        r = simulate(task.controller, task.scenario, task.preset, task.params, task.gains,
-                     task.settings)
-    except SimulationFailure as exc:
+    if isinstance(result, SimulationFailure):
         from ..codegen.functions import model_fingerprint
 
         _, _, options, _ = prepare(task.controller, task.scenario, task.preset, task.params,
                                    task.gains, task.settings)
-        row.update(model_hash=model_fingerprint(options), failure=exc.reason,
-                   failure_time_s=exc.t, **metric_columns(None, n_steps))
+        row.update(model_hash=model_fingerprint(options), failure=result.reason,
+                   failure_time_s=result.t, **metric_columns(None, n_steps))
         return row, None
+    r = result
     row.update(model_hash=r.model_hash, failure=None, failure_time_s=None,
                **metric_columns(r.metrics, n_steps))
     traj = None
@@ -200,9 +256,12 @@ def point_statistics(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
               workers: int | None = None, progress: Callable[[int, int], None] | None = None,
-              announce: Callable | None = None, command: str = "pneumodel sweep"
-              ) -> dict[str, Path]:
+              announce: Callable | None = None, command: str = "pneumodel sweep",
+              batch: int = BATCH_RUNS) -> dict[str, Path]:
     """Run ``sweep`` into ``out_dir``; returns the paths written.
+
+    ``batch`` runs of one scenario share a compiled call (:func:`run_batch`), fewer where
+    that would leave a worker of a local pool idle; the results do not depend on it.
 
     Ctrl-C keeps the finished rows: ``results.parquet`` holds them, ``sweep.json`` says
     ``complete: false``, and :class:`~pneumodel.executors.Interrupted` is raised again.
@@ -213,13 +272,20 @@ def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
     require_scale()
     tasks = tasks_of(sweep)
     check_tasks(tasks, announce)
+    if not isinstance(batch, int) or batch < 1:
+        raise InputError(f"batch = {batch!r}: allowed range [1, inf) (integer)")
+    if scheduler is None:  # a local pool: keep every worker busy
+        pool = workers or os.cpu_count() or 1
+        batch = max(1, min(batch, math.ceil(len(tasks) / pool)))
+    groups = batches_of(tasks, batch)
     start = time.perf_counter()
     complete = True
     try:
         with open_executor(scheduler, workers) as executor:
-            results = run_all(run_point, tasks, executor, progress)
+            results = [r for group in run_all(run_batch, groups, executor, progress,
+                                              sizes=[len(g) for g in groups]) for r in group]
     except Interrupted as exc:
-        results = [exc.finished[i] for i in sorted(exc.finished)]
+        results = [r for i in sorted(exc.finished) for r in exc.finished[i]]
         complete = False
     wall = time.perf_counter() - start
     rows = [r for r, _ in results]
@@ -254,6 +320,7 @@ def run_sweep(sweep: Sweep, out_dir: Path, scheduler: str | None = None,
         "preset": sweep.preset.source, "preset_lineage": list(sweep.preset.lineage),
         "model_hashes": sorted({r["model_hash"] for r in rows}),
         "executor": scheduler or "local process pool", "workers": workers,
+        "runs_per_call": batch,
         "wall_time_s": wall, "runs_per_second": len(rows) / wall if wall > 0 else None,
         "versions": versions(), "sweep": sweep.document,
     }
