@@ -668,9 +668,12 @@ def test_compiled_and_vm_agree(steps):
 
 
 def test_thesis_model_untouched():
+    """The bench options leave the thesis model's hash alone. (It moved from 2107d615 to
+    a3fd16e8 with issue #11's closed-valve branch in chamber_flow, which changed no number:
+    compare's table.csv is identical but for the hash column.)"""
     from pneumodel.codegen.functions import ModelOptions, model_fingerprint
 
-    assert model_fingerprint(ModelOptions("adrc", substeps=2)).startswith("2107d615")
+    assert model_fingerprint(ModelOptions("adrc", substeps=2)).startswith("a3fd16e8")
 
 
 def test_reproducible_metrics(steps):

@@ -83,18 +83,26 @@ def test_guarded_code_equals_casadi_bit_for_bit_including_nan_and_shared_nodes(t
 
 
 def test_untaken_branches_are_not_evaluated_in_the_thesis_loop():
-    """Every transcendental call of the thesis step (orifice law: log/exp/sqrt of the
-    subsonic branch) sits inside an ``if`` block: none runs unconditionally per sample."""
+    """Every transcendental call of the plant's right-hand side (orifice law: log/exp/sqrt of
+    the subsonic branch) sits inside an ``if`` block, and each chamber's whole flow law under
+    its valve pair's "open" guard: none runs unconditionally, a closed chamber costs none."""
     text = c_loop.chunk_source(ModelOptions("adrc", substeps=2), 8)
-    body = text[text.index("for (casadi_int k = 0"):]
-    base = None
-    for line in body.splitlines():
-        if base is None and line.strip().startswith("double s"):
-            base = len(line) - len(line.lstrip())  # indentation of the sample body
-        if re.search(r"\b(exp|log|sqrt|pow)\(", line):
-            assert len(line) - len(line.lstrip()) > base, line
-    # ... and each chamber's flow law is itself under a "valve pair open" guard.
-    assert body.count("if (") >= 2 * 2 * 4  # 2 substeps x 4 stages x both chambers, at least
+    rhs = text[text.index("static void pn_rhs"):]
+    rhs = rhs[:rhs.index("\n}\n")].splitlines()[1:]
+    calls = [line for line in rhs if re.search(r"\b(exp|log|sqrt|pow)\(", line)]
+    assert len(calls) == 2 * 3  # log, exp, sqrt of each chamber's subsonic branch
+    for line in calls:
+        assert len(line) - len(line.lstrip()) >= 6, line  # nested: open valve, regime
+    # The first guard of each chamber's flow is "mode != 0": open the valve pair or skip.
+    modes = [re.search(r"^  (r\d+) = modes\[(\d)\];", line) for line in rhs]
+    for m in filter(None, modes):
+        eq = next(line for line in rhs if f"= ({m.group(1)}==(0x0.0p+0));" in line)
+        neg = next(line for line in rhs if f"(!{eq.split()[0]})" in line).split()[0]
+        assert f"  if ({neg}) {{" in rhs
+    # The controller sample (ESO, ADRC law, relay) calls no libm function per sample: the
+    # exact-ZOH observer's exponentials depend on parameters only and are computed per call.
+    loop = text[text.index("for (casadi_int k = 0"):]
+    assert not re.search(r"\b(exp|log|sqrt|pow)\(", loop)
 
 
 @pytest.mark.parametrize("controller", ["adrc", "smc", "eso-smc"])
@@ -276,3 +284,22 @@ def test_branching_valve_flow_equals_casadi_bit_for_bit(tmp_path):
     want = np.asarray(fn(modes, pres, p))
     assert _same_bits(got, want)
     assert np.all(got[modes == 0] == 0) and np.any(got > 0) and np.any(got < 0)
+
+
+@pytest.mark.parametrize("substeps", [1, 3, 5])
+def test_odd_substep_counts_equal_casadi_bit_for_bit(substeps, tmp_path):
+    """h = T_s / n is not a power-of-two fraction for n = 3, 5: the RK4 stages combined in
+    the C loop must still be casadi's operations (inlined SX for n <= 4, a loop beyond)."""
+    sc, cfg, options, _ = prepare("eso-smc", "contact", settings={"substeps": substeps})
+    assert options.substeps == substeps
+    p = parameter_vector(options.layout, cfg.parameters, cfg.gains["eso-smc"].as_dict(),
+                         cfg.simulation, sc, cfg.bench)
+    X0 = initial_state(options.layout, cfg.parameters, sc, cfg.bench)
+    W = np.vstack(sc.sample_inputs(np.arange(N) * cfg.simulation.sample_time))
+    fn = chunk_function(options, N)
+    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
+                                            tmp_path))
+    theirs = build_loop(options, chunk=N, codegen="casadi")
+    theirs = NativeCaller(theirs.function, theirs.path)
+    a, b = ours(X0, W, p), theirs(X0, W, p)
+    assert _same_bits(a[1], b[1]) and _same_bits(a[0], b[0])

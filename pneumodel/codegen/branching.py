@@ -22,7 +22,7 @@ silently mistranslated.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 
@@ -125,6 +125,8 @@ class EmittedBody:
     hoisted: list[list[str]]
     body: list[str]
     n_guards: int
+    #: The C names the hoisted statements define, per level.
+    hoisted_names: list[list[str]] = field(default_factory=list)
 
 
 def _common_prefix(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...]:
@@ -153,6 +155,12 @@ def emit_body(fn: ca.Function, inputs: Sequence[str], outputs: Sequence[str],
         evaluation.
     prefix : prefix of the C variable names (distinct per function printed into one scope).
     """
+    if not fn.is_a("SXFunction"):
+        raise UnsupportedOperation(f"{fn.name()} is not an SX function")
+    # Common subexpressions shared first (casadi's cse: identical nodes merged, the same
+    # operations): conditions that sympy wrote more than once are then tested once.
+    args = fn.sx_in()
+    fn = ca.Function(fn.name(), args, ca.cse(fn.call(args)))
     nodes, out_map = sx_nodes(fn)
     name = lambda k: f"{prefix}{k}"  # noqa: E731 - the C variable of node k
     levels = dict(levels or {})
@@ -216,6 +224,7 @@ def emit_body(fn: ca.Function, inputs: Sequence[str], outputs: Sequence[str],
                 order.append(k)
 
     hoisted: list[list[str]] = [[] for _ in range(top)]
+    hoisted_names: list[list[str]] = [[] for _ in range(top)]
     body: list[str] = []
     declared: list[str] = []
     stack: list[int] = []
@@ -230,6 +239,7 @@ def emit_body(fn: ca.Function, inputs: Sequence[str], outputs: Sequence[str],
             continue
         if level[k] < top:
             hoisted[level[k]].append(f"const double {name(k)} = {expression(k)};")
+            hoisted_names[level[k]].append(name(k))
             continue
         path = guard[k]
         keep = len(_common_prefix(tuple(stack), path))
@@ -248,4 +258,4 @@ def emit_body(fn: ca.Function, inputs: Sequence[str], outputs: Sequence[str],
     for (o, nz), k in sorted(out_map.items()):
         body.append(f"{outputs[o]}[{nz}] = {value(k)};")
     decl = [f"double {', '.join(declared[i:i + 16])};" for i in range(0, len(declared), 16)]
-    return EmittedBody(hoisted, decl + body, n_guards)
+    return EmittedBody(hoisted, decl + body, n_guards, hoisted_names)

@@ -28,11 +28,12 @@ from ..symbolic import symbols as S
 from . import branching
 from .functions import (
     MODES,
-    UNROLL_MAX,
     ModelOptions,
     chunk_function,
     controller_part_function,
     delivered_flow_function,
+    end_stop_function,
+    plant_rhs_function,
     step_function,
     substep_function,
     valve_flow_function,
@@ -70,35 +71,78 @@ def _indent(lines: list[str], depth: int) -> str:
     return "\n".join(pad + line for line in lines)
 
 
-def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str]]:
-    """C of one sample: (per-call statements, per-sample statements, guard count line).
+def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str], list[str]]:
+    """C of one sample: (static functions, per-run statements, per-sample statements, a
+    comment line).
 
     Reads ``x`` (the state), ``wk`` (the sample's input column) and ``p`` (the run's
-    parameters); writes ``xn`` (the next state) and ``rk`` (the record column)."""
+    parameters); writes ``xn`` (the next state) and ``rk`` (the record column). The
+    controller sample is printed inline; the plant steps as a loop over ``substeps``: with
+    RK4 the right-hand side is one function called four times per step (one copy of the
+    flow laws in the code, as a person would write it: small code stays in the instruction
+    cache) and the stages are combined here exactly as ``functions.rk4_substep`` does; other
+    integrators print their whole substep function."""
     layout = options.layout
     nc = len(layout.component_state)
-    if options.substeps <= UNROLL_MAX:
-        step = step_function(options)
-        e = branching.emit_body(step, ["x", "wk", "p"], ["xn", "rk"], {2: 0}, "s")
-        return e.hoisted[0], e.body, [f"/* {e.n_guards} guarded blocks per sample */"]
-    # Many substeps: the controller sample, then the substep loop (as the MX step does).
     ctrl = branching.emit_body(controller_part_function(options), ["x", "wk", "p"],
                                ["cn", "rc"], {2: 0}, "c")
-    # The substep reads only the plant part of p (its first N_PLANT entries).
-    sub = branching.emit_body(substep_function(options.integrator),
-                              ["sv", f"(rc + {MODES.start})", "(wk + 3)", "p", "(&h)"],
-                              ["sn"], {3: 0, 4: 0, 1: 1, 2: 1}, "q")
     n_rec_ctrl = controller_part_function(options).size_out(1)[0]
     t_s = layout.parameter_vector.index(S.T_s)
-    per_call = [f"const double h = p[{t_s}] / {branching.c_literal(float(options.substeps))};",
-                *ctrl.hoisted[0], *sub.hoisted[0]]
+    n = options.substeps
+    per_call = [f"const double h = p[{t_s}] / {branching.c_literal(float(n))};",
+                *ctrl.hoisted[0]]
+    functions: list[str] = []
+    modes, inp = f"(rc + {MODES.start})", "(wk + 3)"
+    if options.integrator == "rk4":
+        rhs = branching.emit_body(plant_rhs_function(), ["s", "modes", "inp", "p"], ["ds"],
+                                  {3: 0}, "r")
+        names = rhs.hoisted_names[0]
+        functions += [
+            "/* The plant's right-hand side; pre[] holds its parameter-only values. */",
+            "static void pn_rhs(const double* s, const double* modes, const double* inp, "
+            "const double* p, const double* pre, double* ds) {",
+            *(f"  const double {v} = pre[{i}];" for i, v in enumerate(names)),
+            "  (void)p;", *("  " + line for line in rhs.body), "}"]
+        stop = branching.emit_body(end_stop_function(), ["y", "p"], ["sv"], {1: 0}, "e")
+        per_call += [*rhs.hoisted[0], f"double pre[{max(len(names), 1)}];",
+                     *(f"pre[{i}] = {v};" for i, v in enumerate(names)),
+                     *stop.hoisted[0],
+                     f"const double h2 = h / {branching.c_literal(2.0)};",
+                     f"const double h6 = h / {branching.c_literal(6.0)};"]
+        # functions.rk4_substep: s + h/2 k1, s + h/2 k2, s + h k3, s + h/6 (k1 + 2 k2 + 2 k3
+        # + k4), then the end stops: the same operations in the same order.
+        step = [
+            "double k1[4], k2[4], k3[4], k4[4], y[4];",
+            f"pn_rhs(sv, {modes}, {inp}, p, pre, k1);",
+            "for (int i = 0; i < 4; ++i) y[i] = sv[i] + h2 * k1[i];",
+            f"pn_rhs(y, {modes}, {inp}, p, pre, k2);",
+            "for (int i = 0; i < 4; ++i) y[i] = sv[i] + h2 * k2[i];",
+            f"pn_rhs(y, {modes}, {inp}, p, pre, k3);",
+            "for (int i = 0; i < 4; ++i) y[i] = sv[i] + h * k3[i];",
+            f"pn_rhs(y, {modes}, {inp}, p, pre, k4);",
+            "for (int i = 0; i < 4; ++i)",
+            f"  y[i] = sv[i] + h6 * (((k1[i] + {branching.c_literal(2.0)} * k2[i]) + "
+            f"{branching.c_literal(2.0)} * k3[i]) + k4[i]);",
+            "{", *("  " + line for line in stop.body), "}",
+        ]
+        per_sample_loop, guards = step, f"{rhs.n_guards} per right-hand side"
+        before_loop = []
+    else:
+        # The substep reads only the plant part of p (its first N_PLANT entries).
+        sub = branching.emit_body(substep_function(options.integrator),
+                                  ["sv", modes, inp, "p", "(&h)"], ["sn"],
+                                  {3: 0, 4: 0, 1: 1, 2: 1}, "q")
+        per_call += sub.hoisted[0]
+        per_sample_loop = [*sub.body, "memcpy(sv, sn, sizeof sv);"]
+        before_loop = sub.hoisted[1]  # the held modes' and inputs' values, once per sample
+        guards = f"{sub.n_guards} per substep"
     per_sample = [
-        f"double cn[{max(nc, 1)}], rc[{n_rec_ctrl}], sv[4], sn[4];",
+        f"double cn[{max(nc, 1)}], rc[{n_rec_ctrl}], sv[4], sn[4];", "(void)sn;",
         "{", *("  " + s for s in ctrl.body), "}",
         "memcpy(sv, x, sizeof sv);",
-        "{", *("  " + s for s in sub.hoisted[1]),
-        f"  for (int j = 0; j < {options.substeps}; ++j) {{",
-        *("    " + s for s in sub.body), "    memcpy(sv, sn, sizeof sv);", "  }", "}",
+        "{", *("  " + s for s in before_loop),
+        f"  for (int j = 0; j < {n}; ++j) {{", *("    " + s for s in per_sample_loop), "  }",
+        "}",
         "memcpy(xn, sv, sizeof sv);",
         *(f"xn[{4 + i}] = cn[{i}];" for i in range(nc)),
         # rec = (s, w[0], rec_ctrl, c_next), as functions.step_function records it
@@ -106,8 +150,8 @@ def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str]]:
         *(f"rk[{5 + i}] = rc[{i}];" for i in range(n_rec_ctrl)),
         *(f"rk[{5 + n_rec_ctrl + i}] = cn[{i}];" for i in range(nc)),
     ]
-    guards = f"/* {ctrl.n_guards} + {sub.n_guards} x {options.substeps} guarded blocks */"
-    return per_call, per_sample, [guards]
+    note = f"/* guarded blocks: {ctrl.n_guards} in the controller, {guards} */"
+    return functions, per_call, per_sample, [note]
 
 
 def _api(name: str, n_in: int, n_out: int, sizes: list[tuple[int, int]],
@@ -182,7 +226,7 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
     layout = options.layout
     nx, ni, npar = layout.n_state, options.n_input, layout.n_param
     nr = step_function(options).size_out(1)[0]
-    per_call, per_sample, note = _loop_body(options)
+    functions, per_call, per_sample, note = _loop_body(options)
     sizes = [(nx, runs), (ni, n * runs), (npar, runs)]
     out_sizes = [(nx, runs), (nr, n * runs)]
     lines = [
@@ -190,7 +234,7 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
         "   Generated from the casadi SX functions of pneumodel.codegen.functions; do not edit."
         " */",
         "#include <math.h>", "#include <string.h>",
-        "typedef long long int casadi_int;", branching.C_PRELUDE,
+        "typedef long long int casadi_int;", branching.C_PRELUDE, *functions,
         f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
         f"  double rscratch[{nr}];",
         f"  for (casadi_int run = 0; run < {runs}; ++run) {{",

@@ -427,6 +427,24 @@ def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
     return outcome  # type: ignore[return-value]
 
 
+def simulate_each(requests: Sequence[RunRequest], compiled: bool = True,
+                  announce: Callable[[str], None] | None = None,
+                  ) -> list[SimulationResult | SimulationFailure]:
+    """Every request, in order, with one :func:`simulate_batch` per loop structure (the
+    requests that share controller, driver, substeps ... and T_s run in lockstep)."""
+    by_loop: dict[tuple, list[int]] = {}
+    for i, r in enumerate(requests):
+        _, cfg, options, _ = prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
+                                     r.settings, r.refine)
+        by_loop.setdefault((options, cfg.simulation.sample_time), []).append(i)
+    out: list[SimulationResult | SimulationFailure | None] = [None] * len(requests)
+    for members in by_loop.values():
+        results = simulate_batch([requests[i] for i in members], compiled, announce=announce)
+        for i, result in zip(members, results):
+            out[i] = result
+    return out  # type: ignore[return-value]
+
+
 def _flow_caller(compiled: bool, announce: Callable[[str], None] | None,
                  codegen: str | None = None):
     """The compiled valve-flow function of the delivered-effort metric."""

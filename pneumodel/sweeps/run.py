@@ -92,23 +92,13 @@ def run_batch(tasks: tuple[PointTask, ...]) -> list[tuple[dict[str, Any],
     """Simulate several runs with one compiled loop per loop structure (top level:
     executors pickle it): :func:`pneumodel.simulation.runner.simulate_batch`, whose results
     are those of :func:`run_point` number for number. Rows come back in task order."""
-    from ..simulation.runner import RunRequest, prepare, simulate_batch
+    from ..simulation.runner import RunRequest, simulate_each
 
     if len(tasks) == 1:
         return [run_point(tasks[0])]
-    by_loop: dict[tuple, list[int]] = {}
-    for i, t in enumerate(tasks):
-        _, cfg, options, _ = prepare(t.controller, t.scenario, t.preset, t.params, t.gains,
-                                     t.settings)
-        by_loop.setdefault((options, cfg.simulation.sample_time), []).append(i)
-    out: list = [None] * len(tasks)
-    for members in by_loop.values():
-        results = simulate_batch([RunRequest(tasks[i].controller, tasks[i].scenario,
-                                             tasks[i].preset, tasks[i].params, tasks[i].gains,
-                                             tasks[i].settings) for i in members])
-        for i, result in zip(members, results):
-            out[i] = _row(tasks[i], result)
-    return out
+    results = simulate_each([RunRequest(t.controller, t.scenario, t.preset, t.params, t.gains,
+                                        t.settings) for t in tasks])
+    return [_row(t, r) for t, r in zip(tasks, results)]
 
 
 def batches_of(tasks: list[PointTask], size: int) -> list[tuple[PointTask, ...]]:

@@ -110,12 +110,16 @@ def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: st
     """Valve mass flow into a chamber [kg/s] for a valve-pair mode, (22)-(23).
 
     Only one orifice law is evaluated: the open valve's ports are selected first (bound as
-    intermediates ``port_a{tag}``, ``port_b{tag}`` when a program is given).
+    intermediates ``port_a{tag}``, ``port_b{tag}`` when a program is given). A closed valve
+    pair passes no flow: written as its own branch (rather than ``mode * law``, which is the
+    same number, 0 * finite = 0), so that branch-aware code computes no flow law for a
+    closed chamber.
     """
     port_a, port_b = valve_ports(mode, p)
     if prog is not None:
         port_a, port_b = prog.let(f"port_a{tag}", port_a), prog.let(f"port_b{tag}", port_b)
-    return mode * orifice_flow(port_a, port_b, prog, tag)
+    return sp.Piecewise((0, sp.Eq(mode, 0)), (mode * orifice_flow(port_a, port_b, prog, tag),
+                                              True))
 
 
 def pressure_rate(mdot: sp.Expr, p: sp.Expr, volume: sp.Expr, dvolume: sp.Expr) -> sp.Expr:

@@ -125,6 +125,20 @@ def _run_task(task: tuple) -> tuple[dict[str, Any] | None, str | None]:
     return _run_scenario(*task)
 
 
+def _run_tasks(tasks: tuple[tuple, ...]) -> list[tuple[dict[str, Any] | None, str | None]]:
+    """Several :func:`_run_scenario` tasks with one compiled call per chunk for all of them
+    (:func:`~pneumodel.simulation.runner.simulate_each`): the same results, number for
+    number. Top level so that a process pool can pickle it."""
+    from ..simulation.runner import RunRequest, SimulationFailure, simulate_each
+
+    if len(tasks) == 1:
+        return [_run_task(tasks[0])]
+    requests = [RunRequest(c, sc, preset, dict(params or {}), dict(gains), dict(settings))
+                for c, sc, gains, settings, preset, params in tasks]
+    return [(None, str(r)) if isinstance(r, SimulationFailure) else
+            ({k: r.metrics[k] for k in METRIC_KEYS}, None) for r in simulate_each(requests)]
+
+
 class ExactObjective:
     """J of a tuning job on the exact hybrid simulation, with an exact-repeat cache.
 
@@ -289,7 +303,7 @@ class ExactObjective:
         if (self.jobs > 1 or self.scheduler is not None) and len(todo) > 1:
             n = len(self.scenarios) * len(self.plants)
             tasks = [t for g in todo.values() for t in self._tasks(g)]
-            flat = list(self._executor().map(_run_task, tasks))
+            flat = self._run_batched(tasks)
             for i, full in enumerate(todo.values()):
                 self._store(full, self._collect(flat[i * n:(i + 1) * n]))
         else:
@@ -365,14 +379,17 @@ class ExactObjective:
         """
         tasks = self._tasks(gains)
         if (self.jobs == 1 and self.scheduler is None) or len(tasks) == 1:
-            results = []
-            for task in tasks:
-                results.append(_run_task(task))
-                if results[-1][1] is not None:
-                    break
+            results = _run_tasks(tuple(tasks))
         else:
-            results = list(self._executor().map(_run_task, tasks))
+            results = self._run_batched(tasks)
         return self._collect(results)
+
+    def _run_batched(self, tasks: list[tuple]) -> list[tuple[dict[str, Any] | None,
+                                                             str | None]]:
+        """The tasks as one batch per worker (contiguous, sizes within one), in order."""
+        groups = [tuple(tasks[i] for i in idx) for idx in
+                  np.array_split(np.arange(len(tasks)), min(self.jobs, len(tasks)))]
+        return [r for group in self._executor().map(_run_tasks, groups) for r in group]
 
     def _collect(
         self, results: Sequence[tuple[dict[str, Any] | None, str | None]]
