@@ -92,6 +92,12 @@ class _ExactSum:
         return self._total / (1 << _SCALE_BITS) + self._special
 
 
+#: The metrics a core-only accumulator computes (``MetricsAccumulator(core_only=True)``).
+CORE_METRICS: tuple[str, ...] = ("sse_position_m", "iae_position_m_s", "valve_excitations",
+                                 "chamber1_excitations", "switches_per_second",
+                                 "control_effort")
+
+
 @dataclass
 class MetricsAccumulator:
     """Streams record chunks (rows as in ``RECORD_NAMES``) into the SPEC metrics.
@@ -111,6 +117,9 @@ class MetricsAccumulator:
     error_window: tuple[float, float] = SSE_WINDOW
     record_names: tuple[str, ...] = ("x", "v", "p1", "p2", "x_d", "p1_d", "p2_d", "f_l", "u1",
                                      "u2", "mode1", "mode2")
+    #: Only the metrics of :data:`CORE_METRICS` (what a tuning job's J reads), computed by
+    #: the same code as in a full run (the same numbers), the rest skipped.
+    core_only: bool = False
     _iae: float = 0.0
     _effort: float = 0.0
     _sq_err: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -199,17 +208,22 @@ class MetricsAccumulator:
         self._iae += float(np.sum(np.abs(err))) * ts
         u_abs = np.abs(records[self._idx["u1"]]) + np.abs(records[self._idx["u2"]])
         self._effort += float(np.sum(u_abs)) * ts
+        if self.core_only:
+            self._n += n
+            self._add_mean_error(t, err)
+            valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
+            previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
+            self._excitations += np.count_nonzero(valves & ~previous, axis=1)
+            self._last_valves = valves[:, -1].copy()
+            return
         e1 = records[self._idx["p1"]] - records[self._idx["p1_d"]]
         e2 = records[self._idx["p2"]] - records[self._idx["p2_d"]]
         self._sq_err += [float(np.sum(e1**2)), float(np.sum(e2**2))]
         self._max_p_err = np.maximum(self._max_p_err, [np.max(np.abs(e1), initial=0.0),
                                                        np.max(np.abs(e2), initial=0.0)])
         self._n += n
-        # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
+        self._add_mean_error(t, err)
         half = ts / 2
-        win = (t >= self.error_window[0] - half) & (t < self.error_window[1] - half)
-        self._sse_sum += float(np.sum(err[win]))
-        self._sse_n += int(np.count_nonzero(win))
 
         valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
         previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
@@ -251,6 +265,14 @@ class MetricsAccumulator:
                 self._last_outside[j] = float(t[sel][np.nonzero(outside)[0][-1]])
             if not np.all(outside):
                 self._ever_inside[j] = True
+
+    def _add_mean_error(self, t: np.ndarray, err: np.ndarray) -> None:
+        """The samples of the mean-error window (SSE) in this chunk."""
+        # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
+        half = self.sample_time / 2
+        win = (t >= self.error_window[0] - half) & (t < self.error_window[1] - half)
+        self._sse_sum += float(np.sum(err[win]))
+        self._sse_n += int(np.count_nonzero(win))
 
     def _add_intervals(self, k0: int, valves: np.ndarray, switched: np.ndarray) -> None:
         """Shortest on/off intervals between two switches, across chunk boundaries."""
@@ -321,13 +343,18 @@ class MetricsAccumulator:
           normal litres (:data:`RHO_ANR`).
         """
         exc = [int(e) for e in self._excitations]
-        return {
+        core = {
             "sse_position_m": self._sse_sum / self._sse_n if self._sse_n else None,
             "iae_position_m_s": self._iae,
             "valve_excitations": exc,
             "chamber1_excitations": exc[0] + exc[1],
             "switches_per_second": sum(exc) / self.duration,
             "control_effort": self._effort,
+        }
+        if self.core_only:
+            return core
+        return {
+            **core,
             "delivered_effort_kg": self._delivered,
             "rms_pressure_error_pa": [float(np.sqrt(v / self._n)) for v in self._sq_err],
             "max_pressure_error_pa": [float(v) for v in self._max_p_err],

@@ -303,3 +303,53 @@ def test_odd_substep_counts_equal_casadi_bit_for_bit(substeps, tmp_path):
     theirs = NativeCaller(theirs.function, theirs.path)
     a, b = ours(X0, W, p), theirs(X0, W, p)
     assert _same_bits(a[1], b[1]) and _same_bits(a[0], b[0])
+
+
+@pytest.mark.parametrize("scenario", ["contact", "leak"])
+def test_metrics_only_runs_give_the_same_core_metrics(scenario):
+    """A tuning job's runs skip the trajectory and the non-J metrics; what they compute is
+    the full run's numbers exactly, failures included."""
+    import dataclasses
+
+    from pneumodel.metrics import CORE_METRICS
+    from pneumodel.simulation.scenarios import get_scenario
+
+    sc = dataclasses.replace(get_scenario(scenario), duration=0.05)
+    full = simulate("adrc", sc, gains={"valve_threshold": 0.2})
+    lean = simulate("adrc", sc, gains={"valve_threshold": 0.2}, metrics_only=True)
+    assert set(lean.metrics) == {*CORE_METRICS, "wall_time_s"}
+    for key in CORE_METRICS:
+        assert lean.metrics[key] == full.metrics[key], key
+    assert lean.trajectory == {} and lean.valve_duty == {} and lean.info["metrics_only"]
+
+
+def test_branching_surrogate_chunk_equals_casadi_bit_for_bit(tmp_path):
+    """The tuning surrogate's sensitivity loop (smoothed laws, forward sensitivities) printed
+    by the same generator: bit for bit casadi's C."""
+    from pneumodel.codegen.functions import model_fingerprint
+    from pneumodel.simulation.inputs import sample_inputs
+    from pneumodel.tuning.surrogate import (
+        Surrogate,
+        SurrogateSpec,
+        sensitivity_chunk,
+        sensitivity_step,
+    )
+
+    spec = SurrogateSpec("smc", ("eta", "phi"))
+    n = 300
+    fn = sensitivity_chunk(spec, n)
+    ours = NativeCaller(fn, _compile_source(c_loop.accumulate_source(sensitivity_step(spec), n,
+                                                                     fn.name()),
+                                            fn.name(), tmp_path))
+    built = build(fn, model_fingerprint(spec.model_options()) + spec.tag() + "-test-casadi")
+    theirs = NativeCaller(built.function, built.path)
+    sur = Surrogate(spec, ("contact",))
+    _, p, x0 = sur._inputs[0]
+    nz = len(spec.variables)
+    Y = np.concatenate([x0, np.zeros(5), np.zeros(spec.n_state * nz)])
+    W = sample_inputs(sur.scenarios[0], 0.2 + np.arange(n) * 1e-6)
+    z = np.log([3e11, 2e5])
+    q = np.array([1.0, 1e-4, 0.1, 0.1, 0.1])
+    a, b = ours(Y, W, p, z, q)[0].copy(), theirs(Y, W, p, z, q)[0].copy()
+    assert np.all(np.isfinite(a)) and np.any(a[spec.n_state:] != 0)  # sensitivities move
+    assert _same_bits(a, b)

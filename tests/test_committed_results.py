@@ -43,8 +43,9 @@ def _ratios(name):
     return doc, iae, sps
 
 
-#: Summed switches/s tuned / thesis, as measured (the target is 1/10, the aim 1/100).
-MEASURED_SWITCHING = {"adrc-thesis": 0.012, "smc-thesis": 0.015, "eso-smc-thesis": 0.025}
+#: Summed switches/s tuned / thesis, as measured (the target is 1/10, the aim 1/100). ADRC:
+#: 0.012 with the three-stage continuation, 0.0148 with the cheaper one of issue #11.
+MEASURED_SWITCHING = {"adrc-thesis": 0.015, "smc-thesis": 0.015, "eso-smc-thesis": 0.025}
 
 
 @pytest.mark.parametrize("name", sorted(MEASURED_SWITCHING))

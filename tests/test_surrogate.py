@@ -79,3 +79,25 @@ def test_threaded_scenarios_equal_serial_bit_for_bit():
             assert np.array_equal(a.gradient[key], b.gradient[key])
     # the scenarios differ, so a mix-up could not pass unnoticed
     assert serial[0].iae_position_m_s != serial[1].iae_position_m_s
+
+
+def test_a_shorter_horizon_equals_a_surrogate_built_on_it():
+    """Surrogate.evaluate(..., horizon) (the early continuation stages) is the same rollout as
+    a surrogate whose scenarios are cut to that horizon, and it leaves the full-horizon
+    rollout unchanged."""
+    gains = {"omega_c": 5e4, "valve_threshold": 0.5}
+    z, widths = np.log(list(gains.values())), (1.0, 1e-7, 0.1, 0.01, 1e-3)
+    full = Surrogate(SurrogateSpec("adrc", tuple(gains)), ("free", "contact"), horizon=HORIZON)
+    short = Surrogate(SurrogateSpec("adrc", tuple(gains)), ("free", "contact"),
+                      horizon=HORIZON / 2)
+    whole = full.evaluate(z, widths)
+    for a, b in zip(full.evaluate(z, widths, HORIZON / 2), short.evaluate(z, widths)):
+        assert (a.iae_position_m_s, a.switches_per_second, a.control_effort) == (
+            b.iae_position_m_s, b.switches_per_second, b.control_effort)
+        for key in a.gradient:
+            assert np.array_equal(a.gradient[key], b.gradient[key])
+    again = full.evaluate(z, widths)
+    for a, b in zip(whole, again):
+        assert a.iae_position_m_s == b.iae_position_m_s
+    # the half horizon is a different rollout (a test that cannot pass by accident)
+    assert full.evaluate(z, widths, HORIZON / 2)[0].iae_position_m_s < whole[0].iae_position_m_s

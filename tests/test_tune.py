@@ -175,3 +175,53 @@ def test_screening_and_multi_start(tmp_path):
     assert best["exact_cost"] == pytest.approx(
         m["iae_position_m_s"] / n["iae_position_m_s"]
         + m["switches_per_second"] / n["switches_per_second"], rel=1e-12)
+
+
+def test_per_stage_horizons_warm_start_and_the_comparison(tmp_path):
+    """[solver] horizons/max_iter lists/warm_start/stop_without_gain (issue #11): the trace
+    records each stage's horizon and rollouts, the counts add up, a stage that does not
+    improve exact J ends the continuation, and the comparison at equal exact J is read off
+    the baseline's history."""
+    job = tmp_path / "short.toml"
+    job.write_text(JOB.replace("horizon = 0.05", "horizon = 0.02")
+                   .replace("relative_widths = [3.0, 1.0, 0.3]\nmax_iter = 30",
+                            "relative_widths = [3.0, 3.0, 1.0]\nhorizons = [0.01, 0.02, 0.02]"
+                            "\nmax_iter = [6, 3, 3]\nwarm_start = true\n"
+                            "stop_without_gain = true")
+                   .replace("max_evaluations = 40", "max_evaluations = 15"))
+    from pneumodel.tuning.jobs import load_job
+    from pneumodel.tuning.run import tune
+
+    doc = json.loads(tune(load_job(job), tmp_path / "out").read_text())
+    trace, grad, base = doc["surrogate_trace"], doc["gradient"], doc["baseline"]
+    assert [s["horizon_s"] for s in trace] == [0.01, 0.02, 0.02][:len(trace)]
+    assert all(1 <= s["rollouts"] <= 3 * it + 1 for s, it in zip(trace, (6, 3, 3)))
+    assert sum(s["rollouts"] for s in trace) == grad["surrogate_rollouts"]
+    # the start point plus one exact evaluation per stage at most (repeats are cache hits)
+    assert 1 <= grad["exact_evaluations"] <= 1 + len(trace)
+    best = grad["start"]["exact_cost"]
+    for k, s in enumerate(trace):
+        if k + 1 < len(trace):  # a later stage ran only after a gain
+            assert s["exact_cost"] < best
+        best = min(best, s["exact_cost"])
+    assert grad["exact_cost"] == best
+    hist = grad["history"]
+    assert hist[-1]["best_exact_cost"] == grad["exact_cost"]
+    assert [h["best_exact_cost"] for h in hist] == sorted(
+        (h["best_exact_cost"] for h in hist), reverse=True)
+    # baseline history: monotone, ending at its answer and its evaluation count
+    bh = base["history"]
+    assert bh[-1]["best_exact_cost"] == base["exact_cost"]
+    assert bh[-1]["evaluations"] == base["evaluations"]
+    assert all(a["wall_time_s"] <= b["wall_time_s"] for a, b in zip(bh, bh[1:]))
+    cmp = doc["comparison"]
+    reached = [h for h in bh if h["best_exact_cost"] <= grad["exact_cost"]]
+    if reached:
+        assert cmp["baseline_to_gradient_best"] == {"evaluations": reached[0]["evaluations"],
+                                                    "wall_time_s": reached[0]["wall_time_s"]}
+        assert cmp["gradient_is_faster_at_equal_cost"] == (
+            grad["wall_time_s"] < reached[0]["wall_time_s"])
+    else:
+        assert cmp["baseline_to_gradient_best"] is None
+    assert cmp["gradient"]["wall_time_s"] == grad["wall_time_s"]
+    assert cmp["baseline"]["evaluations"] == base["evaluations"]

@@ -261,3 +261,35 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
         *_api(name, 3, 2, [*sizes, *out_sizes], ("X0", "W", "p"), ("X_end", "R")),
     ]
     return "\n".join(lines)
+
+
+def accumulate_source(step: ca.Function, n: int, name: str) -> str:
+    """C of ``n`` chained calls of the SX function ``step(Y, w, *constants) -> Y_next`` as
+    casadi's ``mapaccum`` wraps it: ``name(Y0, W[nw x n], *constants) -> Y_end``. The
+    constant inputs' expressions are computed once per call; branches as in
+    :func:`chunk_source` (the surrogate's sensitivity loop, for one)."""
+    ny, nw = step.size1_in(0), step.size1_in(1)
+    n_const = step.n_in() - 2
+    e = branching.emit_body(step, ["y", "wk", *(f"arg[{2 + i}]" for i in range(n_const))],
+                            ["yn"], {2 + i: 0 for i in range(n_const)}, "a")
+    sizes = [(ny, 1), (nw, n), *((step.size1_in(2 + i), 1) for i in range(n_const)), (ny, 1)]
+    return "\n".join([
+        f"/* pneumodel branch-aware accumulation of {step.name()}, {n} steps; do not edit. */",
+        "#include <math.h>", "#include <string.h>", "typedef long long int casadi_int;",
+        branching.C_PRELUDE,
+        f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
+        f"  double y[{ny}], yn[{ny}];",
+        "  memcpy(y, arg[0], sizeof y);",
+        _indent(e.hoisted[0], 1),
+        f"  for (casadi_int k = 0; k < {n}; ++k) {{",
+        f"    const double* wk = arg[1] + k * {nw};",
+        "    {", _indent(e.body, 3), "    }",
+        "    memcpy(y, yn, sizeof y);",
+        "  }",
+        "  if (res[0]) memcpy(res[0], y, sizeof y);",
+        "  (void)iw; (void)w; (void)mem;",
+        "  return 0;",
+        "}",
+        *_api(name, 2 + n_const, 1, sizes, ("Y0", "W", *(f"c{i}" for i in range(n_const))),
+              ("Y_end",)),
+    ])

@@ -321,6 +321,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     window: tuple[float, float] | None = None,
     announce: Callable[[str], None] | None = None,
+    metrics_only: bool = False,
 ) -> SimulationResult:
     """Simulate the sampled-data closed loop.
 
@@ -335,13 +336,16 @@ def simulate(
     progress : called as ``progress(samples_done, samples_total)`` after each chunk.
     window : (t0, t1) [s]: also keep every sample in [t0, t1) in ``result.window`` (for plots
         of the valve switching, which the decimated trajectory cannot show).
+    metrics_only : only the metrics of :data:`pneumodel.metrics.CORE_METRICS` (the same
+        numbers as a full run), no trajectory or valve duty: what a tuning job's J needs, at
+        a fraction of the Python work per chunk. The failure checks are the same.
 
     Raises
     ------
     InputError on bad input; SimulationFailure on NaN/inf or a state out of physical bounds.
     """
     run = _Run(controller, *prepare(controller, scenario, preset, params, gains, settings,
-                                    refine), refine, window)
+                                    refine), refine, window, metrics_only)
     built = build_loop(run.options, compiled, announce, run.chunk)
     fn = _caller(built)
     flows = _flow_caller(compiled, announce)
@@ -366,6 +370,7 @@ class RunRequest:
     gains: Mapping[str, float | str] | None = None
     settings: Mapping[str, object] | None = None
     refine: int = 1
+    metrics_only: bool = False
 
 
 def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
@@ -388,7 +393,7 @@ def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
     if not requests:
         return []
     runs = [_Run(r.controller, *prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
-                                        r.settings, r.refine), r.refine, None)
+                                        r.settings, r.refine), r.refine, None, r.metrics_only)
             for r in requests]
     first = runs[0]
     for i, run in enumerate(runs[1:], start=1):
@@ -467,9 +472,11 @@ class _Run:
     :func:`simulate_batch`, so a batched run is processed exactly as a single one)."""
 
     def __init__(self, controller: str, sc: Scenario, cfg: Preset, options: ModelOptions,
-                 notes: list[str], refine: int, window: tuple[float, float] | None) -> None:
+                 notes: list[str], refine: int, window: tuple[float, float] | None,
+                 metrics_only: bool = False) -> None:
         self.controller, self.sc, self.cfg, self.options = controller, sc, cfg, options
         self.notes, self.refine, self.window = notes, refine, window
+        self.metrics_only = metrics_only
         sim = cfg.simulation
         layout = self.layout = options.layout
         self.ts = ts = sim.sample_time
@@ -482,7 +489,7 @@ class _Run:
         self.names = names = layout.record_names
         self.idx = {n: i for i, n in enumerate(names)}
         self.acc = MetricsAccumulator(ts, n_samples * ts, sc.x0, sc.reference_steps,
-                                      sc.mean_error_window, names)
+                                      sc.mean_error_window, names, core_only=metrics_only)
         self.stride = max(1, math.ceil(n_samples / MAX_TRAJECTORY_ROWS))
         self.kept: list[np.ndarray] = []
         self.in_window: list[np.ndarray] = []
@@ -517,6 +524,10 @@ class _Run:
         _check_chunk(R, k0, ts, self.stroke, self.p_max, self.names, self.cfg.parameters.p_atm,
                      leaking, self.last_sample)
         self.last_sample = R[:, -1].copy()
+        if self.metrics_only:
+            self.acc.update(k0, R)
+            self._keep_state(k0, X_end)
+            return
         if layout.bench:
             # The bench integrates the delivered flow and the supply draw with the plant:
             # their increments per sample are exact means over the sample.
@@ -541,17 +552,23 @@ class _Run:
         for j in range(4):
             self.duty[j] += np.bincount(bins, weights=states[j], minlength=self.n_bins)
         self.bin_count += np.bincount(bins, minlength=self.n_bins)
+        self._keep_state(k0, X_end)
+
+    def _keep_state(self, k0: int, X_end) -> None:
+        """The state after the chunk (the next chunk's start); a non-finite one fails."""
         self.X = np.array(X_end, dtype=float).ravel()
-        if n_valid == chunk and not np.all(np.isfinite(self.X)):
-            state = dict(zip(layout.state_names[:4], map(float, self.X[:4])))
-            raise SimulationFailure((k0 + chunk) * ts, state, "non-finite value")
+        if k0 + self.chunk <= self.n_samples and not np.all(np.isfinite(self.X)):
+            state = dict(zip(self.layout.state_names[:4], map(float, self.X[:4])))
+            raise SimulationFailure((k0 + self.chunk) * self.ts, state, "non-finite value")
 
     def result(self, built: BuildResult, wall: float, batch: int = 1) -> SimulationResult:
         """The run's result (after its last chunk); ``wall`` [s] is its share of the loop."""
         names, layout, options, sim = self.names, self.layout, self.options, self.cfg.simulation
-        traj_arr = np.hstack(self.kept)
-        trajectory = {"t": traj_arr[0]}
-        trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(names)})
+        trajectory: dict[str, np.ndarray] = {}
+        if self.kept:
+            traj_arr = np.hstack(self.kept)
+            trajectory = {"t": traj_arr[0]}
+            trajectory.update({n: traj_arr[i + 1] for i, n in enumerate(names)})
         duty = self.duty / np.maximum(self.bin_count, 1)
         metrics = self.acc.result()
         metrics["wall_time_s"] = wall
@@ -562,12 +579,14 @@ class _Run:
         return SimulationResult(
             controller=self.controller, scenario=self.sc, preset=self.cfg, refine=self.refine,
             metrics=metrics, trajectory=trajectory, window=window_data,
-            valve_duty={"t": (np.arange(self.n_bins) + 0.5) * self.duty_bin,
-                        "bin": self.duty_bin, **{f"v{j + 1}": duty[j] for j in range(4)}},
+            valve_duty={} if self.metrics_only else {
+                "t": (np.arange(self.n_bins) + 0.5) * self.duty_bin, "bin": self.duty_bin,
+                **{f"v{j + 1}": duty[j] for j in range(4)}},
             backend=built.origin if built.origin == "vm" else "compiled",
             model_hash=model_fingerprint(options), wall_time_s=wall,
             info={"build": built.origin, "codegen": loop_generator(options, built),
-                  "batch": batch, "substeps": options.substeps, "samples": self.n_samples,
+                  "batch": batch, "metrics_only": self.metrics_only,
+                  "substeps": options.substeps, "samples": self.n_samples,
                   "pneumodel": __version__, "notes": self.notes, "driver": options.driver,
                   "component_states": tuple(sym.name for sym in layout.component_state),
                   "bench_rows": layout.bench_record_rows,

@@ -32,6 +32,7 @@ class BaselineResult:
     evaluations : exact evaluations this run simulated (cache hits excluded).
     wall_time_s : wall time of the run [s].
     history : (evaluation index, best J so far) after each simulated evaluation, index from 1.
+    history_times : wall time [s] since the run's start at each entry of ``history``.
     best : the :class:`~pneumodel.tuning.objective.Evaluation` of the best point.
     message : the optimiser's termination message.
     """
@@ -43,6 +44,15 @@ class BaselineResult:
     history: list[tuple[int, float]] = field(default_factory=list)
     best: Evaluation | None = None
     message: str = ""
+    history_times: list[float] = field(default_factory=list)
+
+    def first_reaching(self, cost: float) -> tuple[int, float] | None:
+        """(simulated evaluations, wall time [s]) at which the best J so far first was
+        <= ``cost``; None if the run never got there."""
+        for (n, best), t in zip(self.history, self.history_times):
+            if best <= cost:
+                return n, t
+        return None
 
 
 def initial_simplex(
@@ -92,6 +102,7 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int,
     lower, upper = objective.log_lower, objective.log_upper
     n_before = len(objective.evaluations)
     history: list[tuple[int, float]] = []
+    times: list[float] = []
     best: list[Evaluation] = []
 
     def f(z: np.ndarray) -> float:
@@ -104,6 +115,8 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int,
             history[-1] = (done, best[0].cost)
         else:
             history.append((done, best[0].cost))
+            times.append(0.0)
+        times[-1] = time.perf_counter() - start
         if progress is not None:
             progress("baseline (Nelder-Mead) evaluations", done, budget,
                      f"best exact J {best[0].cost:.4f}")
@@ -121,7 +134,7 @@ def nelder_mead(objective: ExactObjective, budget: int, seed: int,
     return BaselineResult(
         gains=dict(winner.gains), exact_cost=winner.cost,
         evaluations=len(objective.evaluations) - n_before, wall_time_s=wall,
-        history=history, best=winner, message=str(res.message),
+        history=history, best=winner, message=str(res.message), history_times=times,
     )
 
 

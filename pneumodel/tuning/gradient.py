@@ -19,6 +19,21 @@ against the exact model's 1e3-4e5): from the job's start the surrogate leads awa
 exact optimum (exact J 1.17); from the best of 16 screened points (1.044) the first stage
 reaches 1.022, below Nelder-Mead's 1.030.
 
+Cost (issue #11): a full-horizon surrogate rollout of the thesis ADRC job (three scenarios,
+three sensitivity directions) costs about three exact evaluations. The options ``horizons``
+(a stage on a shorter surrogate horizon costs proportionally less), per-stage ``max_iter``,
+``warm_start`` (a stage starts from the previous stage's multipliers, small barrier),
+``stop_without_gain`` (a stage that does not improve the exact J ends the continuation) and
+``restart_from_best`` (the stage after such a stage starts from the best point instead)
+bound the stage's work. Measured on the thesis ADRC job: the narrower stages (1 and 0.3 x
+|u|) spent 74 s of 100 s without improving the widest stage's exact J; the widest width on
+the first reference step (0.2 s), then on the whole horizon, reaches a similar exact J
+(1.045 against 1.041) with 28 instead of ~110 rollouts. On SMC the same 0.2 s stage leads
+away (exact J 1.86 against 1.21 at the start), on ESO-SMC to a failing gain set (exact J =
+inf): a short horizon is a per-job choice, not a default. On all three thesis jobs the
+Nelder-Mead baseline reaches the gradient stage's best exact J within 5-26 exact
+evaluations, i.e. faster than the gradient stage (``comparison`` in result.json).
+
 Measured (ADRC, 20 ms): the surrogate's gradients equal finite differences for valve widths
 down to ~0.3 x the typical |u|; narrower, the smoothed loop starts to chatter and its
 tangent dynamics blow up, so the default continuation stops there.
@@ -56,6 +71,8 @@ class Stage:
     iterations: int
     wall_time_s: float
     start: int = 0  # index of the multi-start the stage belongs to
+    horizon: float | None = None  # surrogate horizon [s] of the stage (None: the job's)
+    rollouts: int = 0  # surrogate rollouts the stage ran (its normalising one included)
 
 
 @dataclass
@@ -77,6 +94,12 @@ class GradientResult:
     screening_wall_time_s: float = 0.0
     start_points: list[int] = field(default_factory=list)
     wall_time_s: float = 0.0
+    #: Surrogate rollouts and exact evaluations (simulated, cache hits excluded) it ran.
+    rollouts: int = 0
+    exact_evaluations: int = 0
+    #: (exact evaluations so far, best exact J so far, wall time [s]) after each exact
+    #: evaluation of the stage (the screening batch counted as one entry).
+    history: list[tuple[int, float, float]] = field(default_factory=list)
 
 
 class _Cost(ca.Callback):
@@ -176,24 +199,38 @@ class SurrogateObjective:
         #: Surrogate rollouts allowed per stage (each costs seconds at the full horizon).
         self.budget = 10**9
         self.rollouts = 0
+        #: Every rollout run, normalising ones included (the stage's cost).
+        self.total_rollouts = 0
+        #: The surrogate horizon [s] (None: the job's); see :meth:`set_widths`.
+        self.horizon: float | None = None
+        self._normalisers: dict[tuple, dict] = {}
         #: ``on_rollout(task, rollouts, budget, info)`` after each rollout (a progress bar).
         self.on_rollout = None
         self.task = "surrogate rollouts"
 
-    def set_widths(self, valve_width: float) -> None:
-        """Set the smoothing widths; the normalisers become the surrogate's own at the thesis
-        gains, so that J_sur(thesis) = sum of the weights at every width (and, as the widths
-        shrink, the normalisers tend to the exact ones)."""
+    def set_widths(self, valve_width: float, horizon: float | None = None) -> None:
+        """Set the smoothing widths (and the surrogate horizon [s], None: the job's); the
+        normalisers become the surrogate's own at the thesis gains over that horizon, so
+        that J_sur(thesis) = sum of the weights at every width (and, as the widths shrink,
+        the normalisers tend to the exact ones). They are computed once per (width,
+        horizon): a later multi-start reuses them."""
         self.widths = (valve_width, 1e-7, 0.1, 0.01 * self.u_scale, self.law_width)
+        self.horizon = horizon
         self.rollouts = 0
         if self.fixed_scales:
             return
-        metrics = self.surrogate.evaluate(self._z_thesis, self.widths)
+        key = (self.widths, horizon)
+        if key in self._normalisers:
+            self.normalisers = self._normalisers[key]
+            return
+        self.total_rollouts += 1
+        metrics = self.surrogate.evaluate(self._z_thesis, self.widths, horizon)
         # The nominal plant's rollouts come first: they normalise, as in the exact objective.
         self.normalisers = {s: {k: getattr(m, k) for k in ("iae_position_m_s",
                                                            "switches_per_second",
                                                            "control_effort")}
                             for s, m in zip(self.weights, metrics)}
+        self._normalisers[key] = self.normalisers
 
     def _aggregate(self, per_plant: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray]:
         """J_sur and its gradient over the plants, as the exact objective aggregates them."""
@@ -210,16 +247,17 @@ class SurrogateObjective:
         :data:`DIVERGED_COST` (the line search then rejects the step, and IPOPT stops at its
         last accepted iterate): a deterministic bound on the stage's run time.
         """
-        key = (tuple(np.round(z, 15)), self.widths)
+        key = (tuple(np.round(z, 15)), self.widths, self.horizon)
         if key in self._cache:
             return self._cache[key]
         if self.rollouts >= self.budget:
             return DIVERGED_COST, np.zeros(len(z))
         self.rollouts += 1
+        self.total_rollouts += 1
         job, norm = self.exact.job, self.normalisers
         w = job.weights
         try:
-            metrics = self.surrogate.evaluate(z, self.widths)
+            metrics = self.surrogate.evaluate(z, self.widths, self.horizon)
         except FloatingPointError:
             # A diverged surrogate (state or sensitivities) at a trial point: a large finite
             # cost makes IPOPT's line search reject the step instead of aborting on NaN.
@@ -260,66 +298,126 @@ def screening_points(lower: np.ndarray, upper: np.ndarray, n: int, seed: int) ->
     return lower + unit * (upper - lower)
 
 
+def _per_stage(value, n: int) -> list:
+    """A scalar option repeated per stage, or its per-stage list as is."""
+    return list(value) if isinstance(value, list | tuple) else [value] * n
+
+
 def _continuation(exact, sur: SurrogateObjective, z: np.ndarray, lo: np.ndarray,
-                  hi: np.ndarray, relative_widths, max_iter: int, start_index: int,
-                  progress) -> list[Stage]:
-    """The continuation stages from decision vector ``z``: one IPOPT solve per width."""
+                  hi: np.ndarray, relative_widths, max_iter, start_index: int,
+                  progress, horizons=None, budgets=None, warm_start: bool = False,
+                  stop_without_gain: bool = False, best_cost: float = np.inf,
+                  on_exact=None, restart_from_best: bool = False) -> list[Stage]:
+    """The continuation stages from decision vector ``z``: one IPOPT solve per width.
+
+    ``max_iter``, ``horizons`` (surrogate horizon [s] per stage, None: the job's) and
+    ``budgets`` (rollouts per stage) are scalars or per-stage lists. ``warm_start``: a
+    stage after the first starts IPOPT from the previous stage's bound multipliers with a
+    small barrier parameter, instead of a cold interior-point start. ``stop_without_gain``:
+    the continuation ends after a stage whose exact J does not improve on ``best_cost`` (the
+    best exact J so far), since the narrower, costlier stages start from the same point.
+    ``restart_from_best``: a stage after one that did not improve the exact J starts from
+    the best point of this continuation by exact J (its start included), not from the
+    failed stage's solution (a short-horizon stage can lead away). ``on_exact()`` is
+    called after each stage's exact evaluation.
+    """
+    n = len(relative_widths)
+    iters, horizons = _per_stage(max_iter, n), _per_stage(horizons, n)
+    budgets = _per_stage(budgets if budgets is not None else [3 * m for m in iters], n)
     stages: list[Stage] = []
+    lam_x = None
+    best_z, own_best = z, exact.evaluate(exact.gains_from_log(z)).cost  # a cache hit
     for k, rel in enumerate(relative_widths):
         t0 = time.perf_counter()
+        if restart_from_best and stages and not stages[-1].exact_cost <= own_best:
+            z, lam_x = best_z, None
+        r0 = sur.total_rollouts
+        sur.budget = budgets[k]
         try:
-            sur.set_widths(rel * sur.u_scale)
+            sur.set_widths(rel * sur.u_scale, horizons[k])
         except FloatingPointError as exc:
             # No normaliser at this width: the stage is skipped and recorded as such.
             ev = exact.evaluate(exact.gains_from_log(z))
             stages.append(Stage(rel * sur.u_scale, float("nan"), ev.cost, ev.gains,
                                 f"skipped: surrogate diverged at the reference gains ({exc})", 0,
-                                time.perf_counter() - t0, start_index))
+                                time.perf_counter() - t0, start_index, horizons[k],
+                                sur.total_rollouts - r0))
+            if on_exact is not None:
+                on_exact()
             if progress is not None:  # said in the log, not only in result.json
                 progress(start_index, k, stages[-1].valve_width, float("nan"), ev.cost)
             continue
-        sur.task = (f"start {start_index + 1} stage {k + 1}/{len(relative_widths)} "
+        sur.task = (f"start {start_index + 1} stage {k + 1}/{n} "
                     f"(valve width {sur.widths[0]:.3g} kg/s) rollouts")
         cb = _Cost(f"surrogate_cost_{start_index}_{k}", sur.value_and_gradient, len(z))
         x = ca.MX.sym("z", len(z))
-        solver = ca.nlpsol(f"tune_{start_index}_{k}", "ipopt", {"x": x, "f": cb(x)}, {
-            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter,
+        ipopt = {
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": iters[k],
             # J is O(1) and gains matter to a few per cent: a loose tolerance saves surrogate
             # rollouts (seconds each at the full horizon).
             "ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-4,
             "ipopt.sb": "yes",
-        })
-        sol = solver(x0=z, lbx=lo, ubx=hi)
+        }
+        args = {"x0": z, "lbx": lo, "ubx": hi}
+        if warm_start and lam_x is not None:
+            # The previous stage's solution is near-optimal for this one: start on its
+            # multipliers with a small barrier, not from mu = 0.1 pushing z off the bounds.
+            ipopt.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+                          "ipopt.warm_start_bound_push": 1e-6,
+                          "ipopt.warm_start_mult_bound_push": 1e-6})
+            args["lam_x0"] = lam_x
+        solver = ca.nlpsol(f"tune_{start_index}_{k}", "ipopt", {"x": x, "f": cb(x)}, ipopt)
+        sol = solver(**args)
         stats = solver.stats()
         z_new = np.asarray(sol["x"]).ravel()
         if np.all(np.isfinite(z_new)):
             z = z_new
+            lam = np.asarray(sol["lam_x"]).ravel()
+            lam_x = lam if np.all(np.isfinite(lam)) else None
         ev = exact.evaluate(exact.gains_from_log(z))
+        if on_exact is not None:
+            on_exact()
         status = stats["return_status"]
         if sur.rollouts >= sur.budget:
             status = f"rollout budget ({sur.budget}) spent; {status}"
         stage = Stage(valve_width=sur.widths[0], surrogate_cost=float(sol["f"]),
                       exact_cost=ev.cost, gains=ev.gains, status=status,
                       iterations=int(stats["iter_count"]),
-                      wall_time_s=time.perf_counter() - t0, start=start_index)
+                      wall_time_s=time.perf_counter() - t0, start=start_index,
+                      horizon=horizons[k], rollouts=sur.total_rollouts - r0)
         stages.append(stage)
         if progress is not None:
             progress(start_index, k, stage.valve_width, stage.surrogate_cost, stage.exact_cost)
+        if ev.cost < own_best:
+            best_z, own_best = z, ev.cost
+        if stop_without_gain and k + 1 < n and not ev.cost < best_cost:
+            break
+        best_cost = min(best_cost, ev.cost)
     return stages
 
 
-def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int = 30,
-                  progress=None, rollouts_per_stage: int | None = None,
-                  screening: int = 0, starts: int = 1, on_rollout=None) -> GradientResult:
+def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter=30,
+                  progress=None, rollouts_per_stage=None,
+                  screening: int = 0, starts: int = 1, on_rollout=None, horizons=None,
+                  warm_start: bool = False, stop_without_gain: bool = False,
+                  restart_from_best: bool = False) -> GradientResult:
     """Continuation of IPOPT (L-BFGS) solves on the surrogate; best by exact J.
 
     Parameters
     ----------
     exact : :class:`~pneumodel.tuning.objective.ExactObjective` of the job.
     relative_widths : valve-smoothing widths per stage, relative to the thesis mean |u|.
-    max_iter : IPOPT iterations per stage.
-    rollouts_per_stage : surrogate rollouts per stage (default 3 x max_iter): line searches
-        can otherwise take many trial points in a rugged stage.
+    max_iter : IPOPT iterations per stage (an integer, or one per stage).
+    rollouts_per_stage : surrogate rollouts per stage (default 3 x max_iter; an integer, or
+        one per stage): line searches can otherwise take many trial points in a rugged stage.
+    horizons : surrogate horizon [s] per stage (None or a list with None entries: the job's
+        horizon). A shorter early stage costs proportionally less; every stage is still
+        judged on the exact J over the job's horizon.
+    warm_start : start each stage after the first from the previous stage's multipliers.
+    stop_without_gain : end a continuation after a stage that does not improve the best
+        exact J so far.
+    restart_from_best : a stage after one that did not improve the exact J starts from the
+        continuation's best point by exact J.
     screening : exact evaluations of a seeded Sobol design in the log box before the
         continuation (0: none). The job's start point and these are ranked by exact J.
     starts : continuations run from the ``starts`` best of the ranked points (multi-start).
@@ -335,8 +433,13 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
     start = time.perf_counter()
     job = exact.job
     sur = SurrogateObjective(exact)
-    sur.budget = rollouts_per_stage or 3 * max_iter
     sur.on_rollout = on_rollout
+    n_before = len(exact.evaluations)
+
+    def record() -> None:
+        best_so_far = min([result.exact_cost, *[e.cost for e in exact.evaluations[n_before:]]])
+        result.history.append((len(exact.evaluations) - n_before, best_so_far,
+                               time.perf_counter() - start))
     lo, hi = exact.log_lower, exact.log_upper
     candidates = [np.array(exact.z_start, dtype=float)]
     if screening > 0:
@@ -351,14 +454,20 @@ def tune_gradient(exact, relative_widths=DEFAULT_RELATIVE_WIDTHS, max_iter: int 
                             f"screening point {ranked[0]}")
     result.start, result.screening = evaluations[0], evaluations[1:]
     result.screening_wall_time_s = time.perf_counter() - start
+    record()
     for j, i in enumerate(ranked[:max(starts, 1)]):
         result.start_points.append(i)
         stages = _continuation(exact, sur, candidates[i], lo, hi, relative_widths, max_iter,
-                               j, progress)
+                               j, progress, horizons=horizons, budgets=rollouts_per_stage,
+                               warm_start=warm_start, stop_without_gain=stop_without_gain,
+                               best_cost=result.exact_cost, on_exact=record,
+                               restart_from_best=restart_from_best)
         for k, stage in enumerate(stages):
             if stage.exact_cost < result.exact_cost:
                 result.gains, result.exact_cost = stage.gains, stage.exact_cost
                 result.source = f"start {j}, stage {k}"
         result.stages += stages
+    result.rollouts = sur.total_rollouts
+    result.exact_evaluations = len(exact.evaluations) - n_before
     result.wall_time_s = time.perf_counter() - start
     return result

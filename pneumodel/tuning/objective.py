@@ -115,7 +115,7 @@ def _run_scenario(
 
     try:
         r = simulate(controller, scenario, preset, params=dict(params or {}),
-                     gains=dict(gains), settings=dict(settings))
+                     gains=dict(gains), settings=dict(settings), metrics_only=True)
     except SimulationFailure as exc:
         return None, str(exc)
     return {k: r.metrics[k] for k in METRIC_KEYS}, None
@@ -133,7 +133,8 @@ def _run_tasks(tasks: tuple[tuple, ...]) -> list[tuple[dict[str, Any] | None, st
 
     if len(tasks) == 1:
         return [_run_task(tasks[0])]
-    requests = [RunRequest(c, sc, preset, dict(params or {}), dict(gains), dict(settings))
+    requests = [RunRequest(c, sc, preset, dict(params or {}), dict(gains), dict(settings),
+                           metrics_only=True)
                 for c, sc, gains, settings, preset, params in tasks]
     return [(None, str(r)) if isinstance(r, SimulationFailure) else
             ({k: r.metrics[k] for k in METRIC_KEYS}, None) for r in simulate_each(requests)]

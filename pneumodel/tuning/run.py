@@ -30,8 +30,17 @@ from .objective import Evaluation, ExactObjective
 SOLVER_OPTIONS = {
     "relative_widths": "valve-smoothing widths per continuation stage, relative to the thesis "
                        "mean |u|",
-    "max_iter": "IPOPT iterations per stage",
-    "rollouts_per_stage": "surrogate rollouts per stage (default 3 x max_iter)",
+    "max_iter": "IPOPT iterations per stage (an integer, or a list: one per stage)",
+    "rollouts_per_stage": "surrogate rollouts per stage (default 3 x max_iter; an integer, or "
+                          "a list: one per stage)",
+    "horizons": "surrogate horizon [s] per stage, in (0, job horizon] (default: the job's "
+                "horizon at every stage); exact J is always over the job's horizon",
+    "warm_start": "true: a stage after the first starts IPOPT from the previous stage's "
+                  "multipliers with a small barrier (default false)",
+    "stop_without_gain": "true: a continuation ends after a stage that does not improve the "
+                         "best exact J so far (default false)",
+    "restart_from_best": "true: a stage after one that did not improve the exact J starts "
+                         "from the continuation's best point by exact J (default false)",
     "screening": "exact evaluations of a seeded Sobol design before the continuation "
                  "(default 0)",
     "starts": "continuations from the best screened points, the start point included "
@@ -44,15 +53,35 @@ class SolverOptions:
     """The gradient stage's options, validated from the job's [solver] table."""
 
     relative_widths: tuple[float, ...]
-    max_iter: int
-    rollouts_per_stage: int
+    max_iter: int | tuple[int, ...]
+    rollouts_per_stage: int | tuple[int, ...]
     screening: int = 0
     starts: int = 1
+    horizons: tuple[float, ...] | None = None
+    warm_start: bool = False
+    stop_without_gain: bool = False
+    restart_from_best: bool = False
 
 
 def _count(name: str, value: Any, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise InputError(f"job.solver.{name} = {value}: allowed range [{low}, inf) (integer)")
+    return value
+
+
+def _counts(name: str, value: Any, low: int, n: int) -> int | tuple[int, ...]:
+    """An integer >= low, or a list of ``n`` of them (one per stage)."""
+    if isinstance(value, list | tuple):
+        if len(value) != n:
+            raise InputError(f"job.solver.{name}: {len(value)} values for {n} stages; allowed: "
+                             f"one integer, or a list of {n} integers >= {low}")
+        return tuple(_count(name, v, low) for v in value)
+    return _count(name, value, low)
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise InputError(f"job.solver.{name} = {value!r}: allowed: true or false")
     return value
 
 
@@ -68,15 +97,29 @@ def solver_options(job: TuningJob) -> SolverOptions:
             or not all(isinstance(w, int | float) and not isinstance(w, bool) and w > 0
                        for w in widths)):
         raise InputError("job.solver.relative_widths: a non-empty list of numbers > 0")
-    max_iter = _count("max_iter", opts.get("max_iter", 30), 1)
-    rollouts = _count("rollouts_per_stage", opts.get("rollouts_per_stage", 3 * max_iter), 1)
+    n = len(widths)
+    max_iter = _counts("max_iter", opts.get("max_iter", 30), 1, n)
+    default_rollouts = (tuple(3 * m for m in max_iter) if isinstance(max_iter, tuple)
+                        else 3 * max_iter)
+    rollouts = _counts("rollouts_per_stage", opts.get("rollouts_per_stage", default_rollouts),
+                       1, n)
+    horizons = opts.get("horizons")
+    if horizons is not None:
+        if (not isinstance(horizons, list | tuple) or len(horizons) != n
+                or not all(isinstance(h, int | float) and not isinstance(h, bool)
+                           and 0 < h <= job.horizon for h in horizons)):
+            raise InputError(f"job.solver.horizons: a list of {n} numbers (one per stage) in "
+                             f"(0, {job.horizon:g}] s (the job's horizon)")
+        horizons = tuple(float(h) for h in horizons)
     screening = _count("screening", opts.get("screening", 0), 0)
     starts = _count("starts", opts.get("starts", 1), 1)
     if starts > screening + 1:
         raise InputError(f"job.solver.starts = {starts}: allowed range [1, {screening + 1}] "
                          f"(the start point and {screening} screening points)")
     return SolverOptions(tuple(float(w) for w in widths), max_iter, rollouts, screening,
-                         starts)
+                         starts, horizons, _flag("warm_start", opts.get("warm_start", False)),
+                         _flag("stop_without_gain", opts.get("stop_without_gain", False)),
+                         _flag("restart_from_best", opts.get("restart_from_best", False)))
 
 
 def _evaluation_doc(ev: Evaluation) -> dict[str, Any]:
@@ -142,7 +185,10 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
             grad = tune_gradient(exact, widths, opts.max_iter,
                                  rollouts_per_stage=opts.rollouts_per_stage,
                                  screening=opts.screening, starts=opts.starts,
-                                 on_rollout=progress,
+                                 on_rollout=progress, horizons=opts.horizons,
+                                 warm_start=opts.warm_start,
+                                 stop_without_gain=opts.stop_without_gain,
+                                 restart_from_best=opts.restart_from_best,
                                  progress=lambda i, k, w, js, je: log(
                                      f"start {i + 1}/{opts.starts}, gradient stage "
                                      f"{k + 1}/{len(widths)}: valve width {w:.3g} kg/s, "
@@ -151,6 +197,10 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                                              "reference gains at this width (see result.json)")))
             doc["tuned"] = _evaluation_doc(exact.evaluate(grad.gains))
             doc["gradient"] = {"exact_cost": grad.exact_cost, "wall_time_s": grad.wall_time_s,
+                               "exact_evaluations": grad.exact_evaluations,
+                               "surrogate_rollouts": grad.rollouts,
+                               "history": [{"exact_evaluations": n, "best_exact_cost": c,
+                                            "wall_time_s": t} for n, c, t in grad.history],
                                "source": grad.source, "start_points": grad.start_points,
                                "start": {"gains": grad.start.gains,
                                          "exact_cost": grad.start.cost}}
@@ -165,7 +215,8 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                 {"start": s.start, "valve_width_kg_s": s.valve_width,
                  "surrogate_cost": s.surrogate_cost, "exact_cost": s.exact_cost,
                  "gains": s.gains, "status": s.status, "iterations": s.iterations,
-                 "wall_time_s": s.wall_time_s}
+                 "wall_time_s": s.wall_time_s, "horizon_s": s.horizon or job.horizon,
+                 "rollouts": s.rollouts}
                 for s in grad.stages]
             doc["solver"] = {"name": "ipopt", "hessian": "limited-memory",
                              "status": [s.status for s in grad.stages],
@@ -176,6 +227,11 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
                                "exact_cost": base.exact_cost, "evaluations": base.evaluations,
                                "wall_time_s": base.wall_time_s, "message": base.message}
             log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
+            doc["baseline"]["history"] = [
+                {"evaluations": n, "best_exact_cost": c, "wall_time_s": t}
+                for (n, c), t in zip(base.history, base.history_times)]
+            doc["comparison"] = _comparison(grad, base)
+            log(doc["comparison"]["summary"])
             doc["recommended"] = _recommended(doc, exact, log)
             doc["complete"] = True
         except _Done:
@@ -191,6 +247,37 @@ def tune(job: TuningJob, out_dir: Path, log: Callable[[str], None] | None = None
     path = out_dir / "result.json"
     atomic_write_text(path, json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n")
     return path
+
+
+def _comparison(grad, base) -> dict[str, Any]:
+    """The gradient stage against the baseline at equal exact J: the cost (simulated exact
+    evaluations, wall time) of each to reach the other's best, from their histories."""
+    reached = base.first_reaching(grad.exact_cost)
+    back = next(((n, t) for n, c, t in grad.history if c <= base.exact_cost), None)
+    out: dict[str, Any] = {
+        "gradient": {"exact_cost": grad.exact_cost, "exact_evaluations": grad.exact_evaluations,
+                     "surrogate_rollouts": grad.rollouts, "wall_time_s": grad.wall_time_s},
+        "baseline": {"exact_cost": base.exact_cost, "evaluations": base.evaluations,
+                     "wall_time_s": base.wall_time_s},
+        # None: the other never reached that J within its run.
+        "baseline_to_gradient_best": (None if reached is None else
+                                      {"evaluations": reached[0], "wall_time_s": reached[1]}),
+        "gradient_to_baseline_best": (None if back is None else
+                                      {"exact_evaluations": back[0], "wall_time_s": back[1]}),
+    }
+    if reached is None:
+        verdict = (f"the baseline never reached the gradient stage's exact J "
+                   f"{grad.exact_cost:.4f} ({base.evaluations} evaluations, "
+                   f"{base.wall_time_s:.1f} s)")
+    else:
+        faster = grad.wall_time_s < reached[1]
+        verdict = (f"the baseline reached the gradient stage's exact J {grad.exact_cost:.4f} "
+                   f"after {reached[0]} evaluations, {reached[1]:.1f} s; the gradient stage took "
+                   f"{grad.wall_time_s:.1f} s and {grad.exact_evaluations} exact evaluations"
+                   f" ({'faster' if faster else 'slower'})")
+    out["gradient_is_faster_at_equal_cost"] = reached is None or grad.wall_time_s < reached[1]
+    out["summary"] = f"gradient stage vs baseline at equal exact J: {verdict}"
+    return out
 
 
 class _Done(Exception):
@@ -214,6 +301,8 @@ def _baseline_only(doc: dict, exact: ExactObjective, job: TuningJob, progress, l
                        "exact_cost": base.exact_cost, "evaluations": base.evaluations,
                        "wall_time_s": base.wall_time_s, "message": base.message}
     log(f"baseline: exact J {base.exact_cost:.4f} after {base.evaluations} evaluations")
+    doc["baseline"]["history"] = [{"evaluations": n, "best_exact_cost": c, "wall_time_s": t}
+                                  for (n, c), t in zip(base.history, base.history_times)]
     doc["tuned"] = _evaluation_doc(exact.evaluate(base.gains))
     doc["baseline"]["at_bounds"] = doc["tuned"]["at_bounds"] = _at_bounds(base.gains, exact)
     for b in doc["baseline"]["at_bounds"]:

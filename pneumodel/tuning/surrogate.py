@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
+from ..codegen import c_loop
 from ..codegen.compile import NativeCaller, build
 from ..codegen.functions import (
     N_INPUT,
@@ -43,6 +44,7 @@ from ..codegen.sympy_to_casadi import program_to_casadi, to_casadi
 from ..components.registry import DEFAULT_DRIVER
 from ..parameters import InputError, Preset, gain_specs, load_preset
 from ..simulation.inputs import initial_state, parameter_vector, sample_inputs
+from ..simulation.runner import codegen_choice
 from ..simulation.scenarios import Scenario, get_scenario
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
@@ -141,12 +143,9 @@ def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.
 
 
 @cache
-def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
-    """``n`` surrogate samples with forward sensitivities to the decision variables.
-
-    ``chunk(Y0[NS (1 + nz)], W[6 x n], p_fixed[NP], z[nz], q[5]) -> Y_end``, with
-    Y = (Xs, vec(dXs/dz)) and NS = ``spec.n_state``.
-    """
+def sensitivity_step(spec: SurrogateSpec) -> ca.Function:
+    """One surrogate sample with forward sensitivities, SX:
+    ``(Y[NS (1 + nz)], w[6], p_fixed[NP], z[nz], q[5]) -> Y_next``."""
     nz, ns, n_param = len(spec.variables), spec.n_state, spec.layout.n_param
     Xs = ca.SX.sym("Xs", ns)
     Sm = ca.SX.sym("S", ns, nz)
@@ -156,8 +155,20 @@ def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
     seeds = ca.vertcat(Sm, ca.SX.eye(nz))
     s_next = ca.jtimes(nxt, ca.vertcat(Xs, zs), seeds)  # forward mode: nz directions
     Y = ca.vertcat(Xs, ca.vec(Sm))
-    step = ca.Function("surrogate_step", [Y, w, p_fixed, zs, q],
+    return ca.Function("surrogate_step", [Y, w, p_fixed, zs, q],
                        [ca.cse(ca.vertcat(nxt, ca.vec(s_next)))])
+
+
+@cache
+def sensitivity_chunk(spec: SurrogateSpec, n: int) -> ca.Function:
+    """``n`` surrogate samples with forward sensitivities to the decision variables.
+
+    ``chunk(Y0[NS (1 + nz)], W[6 x n], p_fixed[NP], z[nz], q[5]) -> Y_end``, with
+    Y = (Xs, vec(dXs/dz)) and NS = ``spec.n_state``.
+    """
+    nz, n_param = len(spec.variables), spec.layout.n_param
+    step = sensitivity_step(spec)
+    Y = ca.SX.sym("Y", step.size1_in(0))
     acc = step.mapaccum("surrogate_acc", n, [0], [0])
     Y0, Wm = ca.MX.sym("Y0", Y.shape[0]), ca.MX.sym("W", N_INPUT, n)
     pm, zm, qm = ca.MX.sym("p", n_param), ca.MX.sym("z", nz), ca.MX.sym("q", N_WIDTHS)
@@ -216,7 +227,14 @@ class Surrogate:
             self._inputs.append((cfg, p, initial_state(layout, cfg.parameters, sc)))
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
-        built = build(fn, model_fingerprint(spec.model_options()) + spec.tag())
+        fingerprint, source = model_fingerprint(spec.model_options()) + spec.tag(), None
+        if codegen_choice() == "branching":
+            # The same SX step printed with its constant expressions hoisted out of the
+            # sample loop: the same numbers bit for bit, ~1.5x faster (tests, benchmarks).
+            fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
+            source = lambda: c_loop.accumulate_source(  # noqa: E731
+                sensitivity_step(spec), chunk, fn.name())
+        built = build(fn, fingerprint, source=source)
         # One caller per scenario: a NativeCaller owns its work buffers, so the scenarios can
         # run in threads at once (ctypes releases the GIL for the duration of the C call).
         self._callers = [
@@ -227,26 +245,31 @@ class Surrogate:
         self.threads = max(1, min(len(self.scenarios), os.cpu_count() or 1)) \
             if built.path else 1
 
-    def evaluate(self, z: np.ndarray, widths: tuple[float, ...]) -> list[SurrogateMetrics]:
+    def evaluate(self, z: np.ndarray, widths: tuple[float, ...],
+                 horizon: float | None = None) -> list[SurrogateMetrics]:
         """Surrogate metrics and gradients per scenario at decision vector ``z`` (log gains).
 
         ``widths`` = (valve [kg/s], error [m], total variation [-], effort [kg/s], law [-]).
+        ``horizon`` [s] (optional) cuts every scenario shorter than its (job) duration: the
+        metrics are then those of the first ``horizon`` seconds (rates per second of it).
         """
         z = np.asarray(z, dtype=float)
         q = np.asarray(widths, dtype=float)
         jobs = range(len(self.scenarios))
         if self.threads == 1:
-            return [self._rollout(i, z, q) for i in jobs]
+            return [self._rollout(i, z, q, horizon) for i in jobs]
         # Scenarios are independent rollouts: the result does not depend on the threads.
         with ThreadPoolExecutor(max_workers=self.threads) as pool:
-            return list(pool.map(lambda i: self._rollout(i, z, q), jobs))
+            return list(pool.map(lambda i: self._rollout(i, z, q, horizon), jobs))
 
-    def _rollout(self, i: int, z: np.ndarray, q: np.ndarray) -> SurrogateMetrics:
+    def _rollout(self, i: int, z: np.ndarray, q: np.ndarray,
+                 horizon: float | None = None) -> SurrogateMetrics:
         """Surrogate metrics and gradients of scenario ``i`` (its own compiled caller)."""
         nz, ns, nx = len(self.spec.variables), self.spec.n_state, self.spec.layout.n_state
         sc, (cfg, p, x0), fn = self.scenarios[i], self._inputs[i], self._callers[i]
         ts = cfg.simulation.sample_time
-        n = int(round(sc.duration / ts))
+        duration = sc.duration if horizon is None else min(horizon, sc.duration)
+        n = max(1, int(round(duration / ts)))
         Y = np.concatenate([x0, np.zeros(2), np.zeros(3), np.zeros(ns * nz)])
         for k0 in range(0, n, self.chunk):
             t = (k0 + np.arange(self.chunk)) * ts
