@@ -56,7 +56,14 @@ from pneumodel.codegen.functions import (
 )
 from pneumodel.parameters import Preset
 from pneumodel.simulation.inputs import initial_state, parameter_vector, sample_inputs
-from pneumodel.simulation.runner import CHUNK, MAX_TRAJECTORY_ROWS, build_loop, prepare, simulate
+from pneumodel.simulation.runner import (
+    CHUNK,
+    MAX_TRAJECTORY_ROWS,
+    build_loop,
+    prepare,
+    run_records,
+    simulate,
+)
 from pneumodel.simulation.scenarios import Scenario
 from pneumodel.symbolic import symbols as S
 from pneumodel.symbolic.closed_loop import controller_sample
@@ -205,6 +212,7 @@ def time_compiled(setup: RunSetup, repeats: int, n_keep: int) -> CompiledTiming:
             t0 = time.perf_counter()
             X_end, R = fn(X, inputs[i], setup.params)
             total += time.perf_counter() - t0
+            R = run_records(R, 0, CHUNK, len(setup.layout.record_names))
             n_valid = min(CHUNK, n - k0)
             if k0 < n_keep:
                 kept.append(R[:, : min(n_valid, n_keep - k0)].copy())

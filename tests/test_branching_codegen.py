@@ -19,7 +19,13 @@ from pneumodel.codegen import branching, c_loop
 from pneumodel.codegen.compile import NativeCaller, build, compile_shared, compiler
 from pneumodel.codegen.functions import ModelOptions, chunk_function
 from pneumodel.simulation.inputs import initial_state, parameter_vector
-from pneumodel.simulation.runner import build_loop, loop_generator, prepare, simulate
+from pneumodel.simulation.runner import (
+    build_loop,
+    loop_generator,
+    prepare,
+    run_records,
+    simulate,
+)
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler")
 N = 400  # samples per chunk in these tests
@@ -58,6 +64,18 @@ def _compile_fn(fn: ca.Function, tmp_path):
         f" *a = {fn.n_in()}; *r = {fn.n_out()}; *i = 0; *w = 0; return 0; }}",
     ])
     return ca.external(name, _compile_source(text, name, tmp_path)), e
+
+
+def _loop_caller(options, n, tmp_path, runs=1):
+    """Our chunk library compiled from source, loaded with its own declared shapes."""
+    fn = c_loop.batch_chunk_function(options, n, runs)
+    path = _compile_source(c_loop.chunk_source(options, n, runs), fn.name(), tmp_path)
+    return NativeCaller(ca.external(fn.name(), path), path)
+
+
+def _rec(R, n, options, run=0):
+    """Records of a chunk call as (records x samples), either layout."""
+    return run_records(np.asarray(R), run, n, len(options.layout.record_names))
 
 
 def _same_bits(a, b) -> bool:
@@ -114,8 +132,7 @@ def test_branching_loop_equals_casadi_loop_bit_for_bit(controller, refine, tmp_p
                          sc, cfg.bench)
     X0 = initial_state(layout, cfg.parameters, sc, cfg.bench)
     fn = chunk_function(options, N)
-    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
-                                            tmp_path))
+    ours = _loop_caller(options, N, tmp_path)
     theirs = build_loop(options, chunk=N, codegen="casadi")
     theirs = NativeCaller(theirs.function, theirs.path)
     # Start mid-run, at the wall contact, where all branches are exercised.
@@ -124,11 +141,12 @@ def test_branching_loop_equals_casadi_loop_bit_for_bit(controller, refine, tmp_p
         W = np.vstack(sc.sample_inputs((k0 + np.arange(N)) * ts))
         xa, ra = (o.copy() for o in ours(Xa, W, p))
         xb, rb = (o.copy() for o in theirs(Xb, W, p))
-        assert _same_bits(ra, rb) and _same_bits(xa, xb)
+        assert ra.shape == (N, rb.shape[0])  # row-major records
+        assert _same_bits(_rec(ra, N, options), rb) and _same_bits(xa, xb)
         Xa = Xb = xa.ravel()
     vm = fn(X0, np.vstack(sc.sample_inputs(np.arange(N) * ts)), p)
     first = ours(X0, np.vstack(sc.sample_inputs(np.arange(N) * ts)), p)
-    assert _same_bits(first[1], np.asarray(vm[1]))
+    assert _same_bits(_rec(first[1], N, options), np.asarray(vm[1]))
 
 
 def test_etdrk4_thesis_loop_equals_casadi_bit_for_bit(tmp_path):
@@ -139,11 +157,11 @@ def test_etdrk4_thesis_loop_equals_casadi_bit_for_bit(tmp_path):
     X0 = initial_state(options.layout, cfg.parameters, sc, cfg.bench)
     W = np.vstack(sc.sample_inputs(np.arange(N) * cfg.simulation.sample_time))
     fn = chunk_function(options, N)
-    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
-                                            tmp_path))
+    ours = _loop_caller(options, N, tmp_path)
     ref = fn(X0, W, p)
     got = ours(X0, W, p)
-    assert _same_bits(got[1], np.asarray(ref[1])) and _same_bits(got[0], np.asarray(ref[0]))
+    assert _same_bits(_rec(got[1], N, options), np.asarray(ref[1]))
+    assert _same_bits(got[0], np.asarray(ref[0]))
 
 
 def test_batched_runs_equal_separate_runs_bit_for_bit():
@@ -164,12 +182,13 @@ def test_batched_runs_equal_separate_runs_bit_for_bit():
                                        np.column_stack(ps)))
     for r in range(runs):
         x1, r1 = (o.copy() for o in one(X0, Ws[r], ps[r]))
-        assert _same_bits(R[:, r * N:(r + 1) * N], r1)
+        assert _same_bits(_rec(R, N, options, r), _rec(r1, N, options))
         assert _same_bits(X_end[:, r], x1.ravel())
     # The batched library's VM counterpart is casadi's map of the chunk: same numbers.
     vm = batch.function if batch.origin == "vm" else c_loop.batch_chunk_function(options, N, runs)
-    assert _same_bits(np.asarray(vm(np.column_stack([X0] * runs), np.hstack(Ws),
-                                    np.column_stack(ps))[1]), R)
+    vm_R = np.asarray(vm(np.column_stack([X0] * runs), np.hstack(Ws), np.column_stack(ps))[1])
+    for r in range(runs):
+        assert _same_bits(_rec(vm_R, N, options, r), _rec(R, N, options, r))
 
 
 def test_unsupported_operation_is_refused_and_build_falls_back(tmp_path, monkeypatch):
@@ -296,13 +315,11 @@ def test_odd_substep_counts_equal_casadi_bit_for_bit(substeps, tmp_path):
                          cfg.simulation, sc, cfg.bench)
     X0 = initial_state(options.layout, cfg.parameters, sc, cfg.bench)
     W = np.vstack(sc.sample_inputs(np.arange(N) * cfg.simulation.sample_time))
-    fn = chunk_function(options, N)
-    ours = NativeCaller(fn, _compile_source(c_loop.chunk_source(options, N), fn.name(),
-                                            tmp_path))
+    ours = _loop_caller(options, N, tmp_path)
     theirs = build_loop(options, chunk=N, codegen="casadi")
     theirs = NativeCaller(theirs.function, theirs.path)
     a, b = ours(X0, W, p), theirs(X0, W, p)
-    assert _same_bits(a[1], b[1]) and _same_bits(a[0], b[0])
+    assert _same_bits(_rec(a[1], N, options), b[1]) and _same_bits(a[0], b[0])
 
 
 @pytest.mark.parametrize("scenario", ["contact", "leak"])

@@ -12,8 +12,11 @@ The library exports casadi's C API for external functions (``NAME``, ``NAME_work
 :class:`~pneumodel.codegen.compile.NativeCaller` load it like casadi's own output. Its
 signature is that of :func:`~pneumodel.codegen.functions.chunk_function` mapped over
 ``runs`` independent runs (:func:`batch_chunk_function`): inputs ``X0[NX x K]``,
-``W[NI x N K]``, ``p[NP x K]``; outputs ``X_end[NX x K]``, ``R[NR x N K]`` (run r's samples are
-columns r N .. r N + N - 1).
+``W[NI x N K]``, ``p[NP x K]``; outputs ``X_end[NX x K]`` and the records. casadi's function
+gives them as ``R[NR x N K]`` (a sample per column); this library writes them *row-major per
+run*, declared ``R[N x NR K]``: transposed, run r's records are rows r NR .. r NR + NR - 1,
+each a contiguous row of N samples, which is what the runner's checks and metrics read (no
+copy). :func:`pneumodel.simulation.runner.run_records` reads either layout.
 """
 
 from __future__ import annotations
@@ -228,7 +231,8 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
     nr = step_function(options).size_out(1)[0]
     functions, per_call, per_sample, note = _loop_body(options)
     sizes = [(nx, runs), (ni, n * runs), (npar, runs)]
-    out_sizes = [(nx, runs), (nr, n * runs)]
+    # Records row-major per run (see the module docstring): R[N x NR K], Fortran order.
+    out_sizes = [(nx, runs), (n, nr * runs)]
     lines = [
         f"/* pneumodel branch-aware closed loop: {options.tag()}, {n} samples x {runs} runs.",
         "   Generated from the casadi SX functions of pneumodel.codegen.functions; do not edit."
@@ -236,21 +240,21 @@ def chunk_source(options: ModelOptions, n: int, runs: int = 1) -> str:
         "#include <math.h>", "#include <string.h>",
         "typedef long long int casadi_int;", branching.C_PRELUDE, *functions,
         f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
-        f"  double rscratch[{nr}];",
         f"  for (casadi_int run = 0; run < {runs}; ++run) {{",
         f"    const double* p = arg[2] + run * {npar};",
         f"    const double* W = arg[1] + run * {n * ni};",
-        f"    double* R = res[1] ? res[1] + run * {n * nr} : 0;",
+        f"    double* R = res[1] ? res[1] + run * {n * nr} : 0;  /* row j: R[j {n} + k] */",
         f"    double x[{nx}], xn[{nx}];",
         f"    memcpy(x, arg[0] + run * {nx}, sizeof x);",
         _indent(per_call, 2),
         *("    " + s for s in note),
         f"    for (casadi_int k = 0; k < {n}; ++k) {{",
         f"      const double* wk = W + k * {ni};",
-        f"      double* rk = R ? R + k * {nr} : rscratch;",
+        f"      double rk[{nr}];",
         "      {",
         _indent(per_sample, 4),
         "      }",
+        f"      if (R) for (int j = 0; j < {nr}; ++j) R[j * {n} + k] = rk[j];",
         "      memcpy(x, xn, sizeof x);",
         "    }",
         f"    if (res[0]) memcpy(res[0] + run * {nx}, x, sizeof x);",

@@ -90,20 +90,25 @@ def _exhaust_undershoot(records: np.ndarray, previous: np.ndarray | None,
     near the port's) overshoots exactly this way (the thesis scheme driven into x = 0: 79 kPa),
     which no other check can see: the end-stop projection keeps x in [0, stroke] and the
     pressure stays positive. ``previous`` is the last sample of the previous chunk."""
-    rows = records if previous is None else np.hstack([previous[:, None], records])
-    v = rows[idx["v"]]
+    def row(name: str) -> np.ndarray:
+        """One record row, with the previous chunk's last sample in front (only the rows
+        read here are copied, not the whole record)."""
+        r = records[idx[name]]
+        return r if previous is None else np.concatenate((previous[idx[name]:idx[name] + 1], r))
+
+    v = row("v")
     # A piston on a wall oscillates at sqrt(k_obj / M) (~5000 rad/s): its velocity may change
     # sign within a sample, so a sample whose load force changes is not judged.
-    f_l = rows[idx["f_l"]]
+    f_l = row("f_l")
     steady_load = f_l[:-1] == f_l[1:]
-    out = np.zeros(rows.shape[1] - 1, dtype=bool)
+    out = np.zeros(v.shape[0] - 1, dtype=bool)
     for chamber, volume_sign, exhaust in ((1, 1.0, "a2"), (2, -1.0, "a4")):
-        p = rows[idx[f"p{chamber}"]]
+        p = row(f"p{chamber}")
         if exhaust in idx:  # the bench: the exhaust valve open at some time of the sample
-            a = rows[idx[exhaust]]
+            a = row(exhaust)
             open_ = (a[:-1] > 0.0) | (a[1:] > 0.0)
         else:  # ideal valves: the chamber's mode, held over the sample
-            open_ = rows[idx[f"mode{chamber}"]][:-1] < -0.5
+            open_ = row(f"mode{chamber}")[:-1] < -0.5
         not_expanding = (volume_sign * v[:-1] <= 0.0) & (volume_sign * v[1:] <= 0.0) \
             & steady_load
         out |= (open_ & not_expanding & (p[1:] < p[:-1])
@@ -353,7 +358,7 @@ def simulate(
     for k0 in range(0, run.n_samples, run.chunk):
         W = run.inputs(k0)
         X_end, R = fn(run.X, W, run.p)
-        run.consume(k0, W, X_end, R, flows)
+        run.consume(k0, W, X_end, run_records(R, 0, run.chunk, len(run.names)), flows)
         if progress is not None:
             progress(min(k0 + run.chunk, run.n_samples), run.n_samples)
     return run.result(built, time.perf_counter() - start)
@@ -418,9 +423,9 @@ def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
         for i, run in enumerate(runs):
             if outcome[i] is not None or k0 >= run.n_samples:
                 continue
-            cols = slice(i * first.chunk, (i + 1) * first.chunk)
             try:
-                run.consume(k0, Ws[i], X_end[:, i], R[:, cols], flows)
+                run.consume(k0, Ws[i], X_end[:, i],
+                            run_records(R, i, first.chunk, len(run.names)), flows)
             except SimulationFailure as failure:
                 outcome[i] = failure
         if progress is not None:
@@ -448,6 +453,18 @@ def simulate_each(requests: Sequence[RunRequest], compiled: bool = True,
         for i, result in zip(members, results):
             out[i] = result
     return out  # type: ignore[return-value]
+
+
+def run_records(R: np.ndarray, run: int, chunk: int, n_records: int) -> np.ndarray:
+    """Run ``run``'s records of a chunk call as (records x samples): from casadi's layout
+    ``R[NR x N K]`` (a sample per column) or the branch-aware library's row-major
+    ``R[N x NR K]`` (:mod:`pneumodel.codegen.c_loop`; its transpose is C-contiguous, so a
+    whole chunk comes without a copy)."""
+    if chunk == n_records:
+        raise ValueError(f"a chunk of {chunk} samples is ambiguous with {n_records} records")
+    if R.shape[0] == n_records:
+        return R[:, run * chunk:(run + 1) * chunk]
+    return R.T[run * n_records:(run + 1) * n_records]
 
 
 def _flow_caller(compiled: bool, announce: Callable[[str], None] | None,

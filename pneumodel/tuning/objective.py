@@ -146,11 +146,12 @@ class ExactObjective:
     Parameters
     ----------
     job : the validated tuning job.
-    jobs : worker processes for the scenarios of one evaluation (default: the number of
-        cores, at most the number of scenarios; 1 is serial). The results do not depend on
-        it. Measured on 2 cores, ADRC, 3 scenarios, warm cache: 0.73-0.78 s per evaluation
-        serial against 0.50-0.63 s with 2 workers at a 0.6 s horizon, 0.08-0.09 s against
-        0.05-0.06 s at 0.05 s. A single scenario always runs serially, in this process.
+    jobs : worker processes for the simulations of one evaluation (default: one per
+        scenario, at least the cores and at most twice them; 1 is serial). The results do
+        not depend on it. Measured on 2 cores, ADRC, 3 scenarios at a 0.6 s horizon, warm
+        cache, branch-aware loop: 0.83 s per evaluation serial (one batched call), 0.68 s
+        with 2 workers (runs 2 + 1), 0.55 s with 3 (the OS shares the cores among three
+        equal runs). A single simulation always runs in this process.
 
     Raises
     ------
@@ -160,7 +161,8 @@ class ExactObjective:
 
     def __init__(self, job: TuningJob, jobs: int | None = None,
                  scheduler: str | None = None) -> None:
-        n_jobs = min(os.cpu_count() or 1, len(job.scenarios)) if jobs is None else jobs
+        cores = os.cpu_count() or 1
+        n_jobs = max(cores, min(len(job.scenarios), 2 * cores)) if jobs is None else jobs
         if not isinstance(n_jobs, int) or n_jobs < 1:
             raise InputError(f"--jobs = {jobs}: allowed range [1, inf) (integer)")
         self.job = job

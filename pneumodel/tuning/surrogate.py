@@ -242,7 +242,9 @@ class Surrogate:
             (lambda *a, f=built.function: [np.asarray(o) for o in f(*a)])
             for _ in self.scenarios]
         self.backend = built.origin
-        self.threads = max(1, min(len(self.scenarios), os.cpu_count() or 1)) \
+        # One thread per scenario (up to twice the cores): three equal rollouts on two cores
+        # finish in 1.5 rollout times, not the 2 of a two-thread pool.
+        self.threads = max(1, min(len(self.scenarios), 2 * (os.cpu_count() or 1))) \
             if built.path else 1
 
     def evaluate(self, z: np.ndarray, widths: tuple[float, ...],
