@@ -95,13 +95,9 @@ def run_handwritten(so, p, X0, x_ref, n, substeps, x_out=None):
     return s, counts
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args()
-    sys.path.insert(0, str(HERE))
-    from bench_bench import loop_time  # the package's compiled chunk calls, timed alone
-
+def measure_handwritten(repeats: int) -> float:
+    """Check the hand-written loop against the package's run (printed), then return its best
+    time [s] over ``repeats`` runs."""
     p, X0, x_ref, n, substeps = setup()
     with tempfile.TemporaryDirectory() as tmp:
         so = build(Path(tmp))
@@ -118,10 +114,21 @@ def main() -> None:
         print(f"on-switch counts V1..V4: hand-written {counts.tolist()}, pneumodel "
               f"{pkg_counts.tolist()} (largest difference {dev.max() * 100:.2f} %)")
         hand = float("inf")
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             start = time.perf_counter()
             run_handwritten(so, p, X0, x_ref, n, substeps)
             hand = min(hand, time.perf_counter() - start)
+    return hand
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    sys.path.insert(0, str(HERE))
+    from bench_bench import loop_time  # the package's compiled chunk calls, timed alone
+
+    hand = measure_handwritten(args.repeats)
     pkg, _, _ = loop_time("adrc", "free", load_preset(), args.repeats)
     print(f"compiled loop (pneumodel, chunk calls): {pkg:.4f} s")
     print(f"hand-written C loop (same scheme):      {hand:.4f} s")

@@ -38,8 +38,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_handwritten import build as build_handwritten  # noqa: E402
-from bench_handwritten import run_handwritten, setup  # noqa: E402
+from bench_handwritten import measure_handwritten, setup  # noqa: E402
 from bench_simulate import NumpyLoop, make_setup  # noqa: E402
 
 from pneumodel.parameters import load_preset  # noqa: E402
@@ -76,22 +75,8 @@ def chunk_calls(codegen: str, repeats: int, compiled: bool = True,
 
 
 def loop_section(repeats: int, quick: bool) -> list[tuple[str, float]]:
-    p, X0, x_ref, n, substeps = setup()
-    with tempfile.TemporaryDirectory() as tmp:
-        so = build_handwritten(Path(tmp))
-        x_hand = np.zeros(n)
-        _, counts = run_handwritten(so, p, X0, x_ref, n, substeps, x_hand)
-        ref = simulate("adrc", "free", window=(0.0, 0.6))
-        rel = np.abs(x_hand - ref.window["x"]) / np.maximum(np.abs(ref.window["x"]), 1e-12)
-        same = counts.tolist() == list(ref.metrics["valve_excitations"])
-        print(f"check: hand-written vs pneumodel: max rel. difference of x {rel.max():.1e} over "
-              f"{n} samples, on-switch counts {'equal' if same else 'DIFFERENT'} "
-              f"({counts.tolist()})")
-        hand = float("inf")
-        for _ in range(repeats):
-            start = time.perf_counter()
-            run_handwritten(so, p, X0, x_ref, n, substeps)
-            hand = min(hand, time.perf_counter() - start)
+    _, _, _, n, substeps = setup()
+    hand = measure_handwritten(repeats)
     rows = [("hand-written C loop (same scheme)", hand)]
     rows.append(("pneumodel compiled, branch-aware C", chunk_calls("branching", repeats)[0]))
     rows.append(("pneumodel compiled, casadi's C", chunk_calls("casadi", repeats)[0]))

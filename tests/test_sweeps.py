@@ -102,19 +102,25 @@ def test_a_failed_run_is_a_row(tmp_path):
     assert json.loads((out / "sweep.json").read_text())["failure_rate"] == 0.5
 
 
-def test_ctrl_c_keeps_the_finished_rows(sweep_file, tmp_path, monkeypatch, capsys):
+def _interrupt_call(monkeypatch, name: str, nth: int) -> list[int]:
+    """Make the nth call of pneumodel.sweeps.run.<name> a Ctrl-C; returns the sizes seen."""
     import pneumodel.sweeps.run as run
 
-    calls = []
-    original = run.run_point
+    calls: list[int] = []
+    original = getattr(run, name)
 
-    def third_is_interrupted(task):
-        calls.append(task)
-        if len(calls) == 3:
+    def interrupted(task):
+        calls.append(len(task) if isinstance(task, tuple) else 1)
+        if len(calls) == nth:
             raise KeyboardInterrupt
         return original(task)
 
-    monkeypatch.setattr(run, "run_point", third_is_interrupted)
+    monkeypatch.setattr(run, name, interrupted)
+    return calls
+
+
+def test_ctrl_c_keeps_the_finished_rows(sweep_file, tmp_path, monkeypatch, capsys):
+    _interrupt_call(monkeypatch, "run_point", 3)
     out = tmp_path / "o"
     assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
                  "--batch", "1"]) == 130
@@ -125,18 +131,7 @@ def test_ctrl_c_keeps_the_finished_rows(sweep_file, tmp_path, monkeypatch, capsy
 
 def test_ctrl_c_during_batches_keeps_the_finished_batches(sweep_file, tmp_path, monkeypatch,
                                                           capsys):
-    import pneumodel.sweeps.run as run
-
-    calls = []
-    original = run.run_batch
-
-    def second_is_interrupted(tasks):
-        calls.append(len(tasks))
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return original(tasks)
-
-    monkeypatch.setattr(run, "run_batch", second_is_interrupted)
+    calls = _interrupt_call(monkeypatch, "run_batch", 2)
     out = tmp_path / "o"
     assert main(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
                  "--batch", "3"]) == 130
