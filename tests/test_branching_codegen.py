@@ -370,3 +370,29 @@ def test_branching_surrogate_chunk_equals_casadi_bit_for_bit(tmp_path):
     a, b = ours(Y, W, p, z, q)[0].copy(), theirs(Y, W, p, z, q)[0].copy()
     assert np.all(np.isfinite(a)) and np.any(a[spec.n_state:] != 0)  # sensitivities move
     assert _same_bits(a, b)
+
+
+def test_closed_valve_branch_is_exact_model_only():
+    """The exact plant skips a closed chamber's flow law (its own branch); the smoothed
+    surrogate keeps flow = opening x law, whose derivative in the opening at 0 is the law
+    (the surrogate's gradient needs it). Both give the same flow for the exact modes."""
+    from pneumodel.codegen.functions import N_PLANT, plant_rhs_function
+
+    sc, cfg, options, _ = prepare("adrc", "free")
+    p = parameter_vector(options.layout, cfg.parameters, cfg.gains["adrc"].as_dict(),
+                         cfg.simulation, sc, cfg.bench)[:N_PLANT]
+    s = np.array([0.05, 0.1, 3.0e5, 2.5e5])
+    for closed in (True, False):
+        f = plant_rhs_function(closed_branch=closed)
+        m = ca.SX.sym("m", 2)
+        jac = ca.Function("j", [m], [ca.jacobian(f(s, m, np.zeros(3), p), m)])
+        d = np.asarray(jac([0.0, 0.0]))
+        if closed:
+            assert np.all(d[2:, :] == 0)
+        else:
+            assert d[2, 0] > 0 and d[3, 1] > 0  # opening the supply valve raises p1, p2
+    exact, smooth = plant_rhs_function(True), plant_rhs_function(False)
+    for modes in ([1, -1], [0, 1], [-1, 0], [0, 0]):
+        a = np.asarray(exact(s, modes, [0, 0, 0], p))
+        b = np.asarray(smooth(s, modes, [0, 0, 0], p))
+        assert _same_bits(a, b), modes

@@ -115,8 +115,9 @@ class CasadiSymbols:
 
 
 @cache
-def plant_rhs_function() -> ca.Function:
-    """Plant derivative with the valve modes, leak flows and external force held."""
+def plant_rhs_function(closed_branch: bool = True) -> ca.Function:
+    """Plant derivative with the valve modes, leak flows and external force held
+    (``closed_branch=False``: the smoothed surrogate's form, see ``plant.chamber_flow``)."""
     s, modes = ca.SX.sym("s", 4), ca.SX.sym("modes", 2)
     inp, p = ca.SX.sym("inp", 3), ca.SX.sym("p", N_PLANT)
     mapping = {sym: s[i] for i, sym in enumerate(S.PLANT_STATE)}
@@ -124,7 +125,8 @@ def plant_rhs_function() -> ca.Function:
     mapping.update({S.mode1: modes[0], S.mode2: modes[1], S.leak1: inp[0], S.leak2: inp[1],
                     S.f_ext: inp[2]})
     prog = Program()
-    exprs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog, S.f_ext)
+    exprs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, prog, S.f_ext,
+                      closed_branch)
     out = ca.vertcat(*program_to_casadi(prog, exprs, mapping))
     return ca.Function("plant_rhs", [s, modes, inp, p], [out], ["s", "modes", "inp", "p"],
                        ["ds"])
@@ -171,11 +173,12 @@ def controller_part_function(options: ModelOptions) -> ca.Function:
     return ca.Function("ctrl_part", [X, w, p], [c_next, rec_ctrl])
 
 
-def rk4_substep(s, modes, inp, p, h):
+def rk4_substep(s, modes, inp, p, h, smooth: bool = False):
     """One classical RK4 step of the plant followed by the end-stop projection.
 
-    ``p`` may be the whole parameter vector: only its plant part is read."""
-    f = plant_rhs_function()
+    ``p`` may be the whole parameter vector: only its plant part is read. ``smooth``: the
+    surrogate's plant (no closed-valve branch)."""
+    f = plant_rhs_function(closed_branch=not smooth)
     pp = p[0:N_PLANT]
     k1 = f(s, modes, inp, pp)
     k2 = f(s + h / 2 * k1, modes, inp, pp)
@@ -223,10 +226,16 @@ def _substep_loop(substeps: int, integrator: str = "rk4") -> ca.Function:
     return substep_function(integrator).mapaccum(f"{name}_loop", substeps, [0], [0])
 
 
-def integrate_sample(s, modes, inp, p, t_s, substeps: int, integrator: str = "rk4"):
+def integrate_sample(s, modes, inp, p, t_s, substeps: int, integrator: str = "rk4",
+                     smooth: bool = False):
     """The plant over one sample: ``substeps`` steps of T_s / substeps (inlined up to
-    :data:`UNROLL_MAX`, a loop in the generated code beyond)."""
+    :data:`UNROLL_MAX`, a loop in the generated code beyond). ``smooth``: the surrogate's
+    plant (RK4, inlined), whose flow keeps its derivative in the opening at 0."""
     h = t_s / substeps
+    if smooth:
+        for _ in range(substeps):
+            s = rk4_substep(s, modes, inp, p, h, smooth=True)
+        return s
     if substeps <= UNROLL_MAX:
         for _ in range(substeps):
             s = plant_substep(s, modes, inp, p, h, integrator)

@@ -106,20 +106,22 @@ def valve_ports(mode: sp.Expr, p: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
     )
 
 
-def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: str = "") -> sp.Expr:
+def chamber_flow(mode: sp.Expr, p: sp.Expr, prog: Program | None = None, tag: str = "",
+                 closed_branch: bool = True) -> sp.Expr:
     """Valve mass flow into a chamber [kg/s] for a valve-pair mode, (22)-(23).
 
     Only one orifice law is evaluated: the open valve's ports are selected first (bound as
     intermediates ``port_a{tag}``, ``port_b{tag}`` when a program is given). A closed valve
     pair passes no flow: written as its own branch (rather than ``mode * law``, which is the
     same number, 0 * finite = 0), so that branch-aware code computes no flow law for a
-    closed chamber.
+    closed chamber. ``closed_branch=False`` keeps the product alone: for the smoothed
+    surrogate, whose continuous opening needs d(flow)/d(mode) = law also at mode = 0.
     """
     port_a, port_b = valve_ports(mode, p)
     if prog is not None:
         port_a, port_b = prog.let(f"port_a{tag}", port_a), prog.let(f"port_b{tag}", port_b)
-    return sp.Piecewise((0, sp.Eq(mode, 0)), (mode * orifice_flow(port_a, port_b, prog, tag),
-                                              True))
+    flow = mode * orifice_flow(port_a, port_b, prog, tag)
+    return sp.Piecewise((0, sp.Eq(mode, 0)), (flow, True)) if closed_branch else flow
 
 
 def pressure_rate(mdot: sp.Expr, p: sp.Expr, volume: sp.Expr, dvolume: sp.Expr) -> sp.Expr:
@@ -153,17 +155,19 @@ def piston_acceleration(x, v, p1, p2, f_ext=0) -> sp.Expr:
 
 
 def plant_rhs(
-    x, v, p1, p2, mode1, mode2, leak1, leak2, prog: Program | None = None, f_ext=0
+    x, v, p1, p2, mode1, mode2, leak1, leak2, prog: Program | None = None, f_ext=0,
+    closed_branch: bool = True,
 ) -> tuple[sp.Expr, ...]:
     """Time derivative of the plant state (x, v, p1, p2) with the valve modes held.
 
     With ``prog`` the chamber flows are bound as intermediates ``mdot1``, ``mdot2``;
-    ``f_ext`` [N] is the external force on the rod (held over the sample).
+    ``f_ext`` [N] is the external force on the rod (held over the sample);
+    ``closed_branch`` as in :func:`chamber_flow`.
     """
     prog = prog if prog is not None else Program()
     V1, V2 = chamber_volumes(x)
-    mdot1 = prog.let("mdot1", chamber_flow(mode1, p1, prog, "1") + leak1)
-    mdot2 = prog.let("mdot2", chamber_flow(mode2, p2, prog, "2") + leak2)
+    mdot1 = prog.let("mdot1", chamber_flow(mode1, p1, prog, "1", closed_branch) + leak1)
+    mdot2 = prog.let("mdot2", chamber_flow(mode2, p2, prog, "2", closed_branch) + leak2)
     return (
         v,
         piston_acceleration(x, v, p1, p2, f_ext),

@@ -49,6 +49,8 @@ from ..simulation.scenarios import Scenario, get_scenario
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
 from ..symbolic.controllers import smooth_abs
+from ..symbolic.plant import plant_rhs
+from ..symbolic.program import Program
 
 #: Widths of the smoothed model (:data:`pneumodel.symbolic.symbols.SURROGATE_WIDTHS`).
 N_WIDTHS = len(S.SURROGATE_WIDTHS)
@@ -137,9 +139,27 @@ def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.
     c_next = ca.vertcat(*out[:nc]) if nc else ca.SX(0, 1)
     modes = ca.vertcat(*out[nc:nc + 2])
     t_s = p[layout.parameter_vector.index(S.T_s)]
-    s_next = integrate_sample(s, modes, w[3:6], p, t_s, spec.substeps)
+    s_next = integrate_sample(s, modes, w[3:6], p, t_s, spec.substeps, smooth=True)
     costs = Xs[nx + 2:nx + 5] + ca.vertcat(*out[nc + 2:nc + 5])
     return ca.vertcat(s_next, c_next, modes, costs)
+
+
+@cache
+def surrogate_fingerprint(spec: SurrogateSpec) -> str:
+    """Hash of what the surrogate's code is made of (cache key of its library): the exact
+    model's hash, the spec, and the surrogate's own symbolic parts (the smoothed controller
+    sample and the plant without the closed-valve branch)."""
+    import hashlib
+
+    e = controller_sample(spec.layout, spec.eso_input, spec.impedance_form, flavour="smooth",
+                          pressure_split=spec.pressure_split)
+    plant = Program()
+    rhs = plant_rhs(*S.PLANT_STATE, S.mode1, S.mode2, S.leak1, S.leak2, plant, S.f_ext,
+                    closed_branch=False)
+    parts = [model_fingerprint(spec.model_options()), spec.tag(), *e.program.to_strings(),
+             *(sp.srepr(o) for o in e.outputs()), *plant.to_strings(),
+             *(sp.srepr(r) for r in rhs)]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 @cache
@@ -227,7 +247,7 @@ class Surrogate:
             self._inputs.append((cfg, p, initial_state(layout, cfg.parameters, sc)))
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
-        fingerprint, source = model_fingerprint(spec.model_options()) + spec.tag(), None
+        fingerprint, source = surrogate_fingerprint(spec), None
         if codegen_choice() == "branching":
             # The same SX step printed with its constant expressions hoisted out of the
             # sample loop: the same numbers bit for bit, ~1.5x faster (tests, benchmarks).
