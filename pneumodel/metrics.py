@@ -208,26 +208,24 @@ class MetricsAccumulator:
         self._iae += float(np.sum(np.abs(err))) * ts
         u_abs = np.abs(records[self._idx["u1"]]) + np.abs(records[self._idx["u2"]])
         self._effort += float(np.sum(u_abs)) * ts
-        if self.core_only:
-            self._n += n
-            self._add_mean_error(t, err)
-            valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
-            previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
-            self._excitations += np.count_nonzero(valves & ~previous, axis=1)
+        self._n += n
+        # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
+        half = ts / 2
+        win = (t >= self.error_window[0] - half) & (t < self.error_window[1] - half)
+        self._sse_sum += float(np.sum(err[win]))
+        self._sse_n += int(np.count_nonzero(win))
+        valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
+        previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
+        self._excitations += np.count_nonzero(valves & ~previous, axis=1)
+        if self.core_only:  # the metrics of CORE_METRICS are complete
             self._last_valves = valves[:, -1].copy()
             return
+
         e1 = records[self._idx["p1"]] - records[self._idx["p1_d"]]
         e2 = records[self._idx["p2"]] - records[self._idx["p2_d"]]
         self._sq_err += [float(np.sum(e1**2)), float(np.sum(e2**2))]
         self._max_p_err = np.maximum(self._max_p_err, [np.max(np.abs(e1), initial=0.0),
                                                        np.max(np.abs(e2), initial=0.0)])
-        self._n += n
-        self._add_mean_error(t, err)
-        half = ts / 2
-
-        valves = valve_states(records[self._idx["mode1"]], records[self._idx["mode2"]])
-        previous = np.hstack([self._last_valves[:, None], valves[:, :-1]])
-        self._excitations += np.count_nonzero(valves & ~previous, axis=1)
         switched = valves != previous
         if not started:
             switched[:, 0] = False  # the run start is not a switch
@@ -265,14 +263,6 @@ class MetricsAccumulator:
                 self._last_outside[j] = float(t[sel][np.nonzero(outside)[0][-1]])
             if not np.all(outside):
                 self._ever_inside[j] = True
-
-    def _add_mean_error(self, t: np.ndarray, err: np.ndarray) -> None:
-        """The samples of the mean-error window (SSE) in this chunk."""
-        # Half a sample of tolerance at the edges: k * T_s may round just below 0.45 or 0.2.
-        half = self.sample_time / 2
-        win = (t >= self.error_window[0] - half) & (t < self.error_window[1] - half)
-        self._sse_sum += float(np.sum(err[win]))
-        self._sse_n += int(np.count_nonzero(win))
 
     def _add_intervals(self, k0: int, valves: np.ndarray, switched: np.ndarray) -> None:
         """Shortest on/off intervals between two switches, across chunk boundaries."""

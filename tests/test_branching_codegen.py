@@ -16,12 +16,17 @@ import numpy as np
 import pytest
 
 from pneumodel.codegen import branching, c_loop
-from pneumodel.codegen.compile import NativeCaller, build, compile_shared, compiler
+from pneumodel.codegen.compile import (
+    GeneratedSource,
+    NativeCaller,
+    build,
+    compile_shared,
+    compiler,
+)
 from pneumodel.codegen.functions import ModelOptions, chunk_function
 from pneumodel.simulation.inputs import initial_state, parameter_vector
 from pneumodel.simulation.runner import (
     build_loop,
-    loop_generator,
     prepare,
     run_records,
     simulate,
@@ -205,8 +210,12 @@ def test_unsupported_operation_is_refused_and_build_falls_back(tmp_path, monkeyp
 
     g = ca.Function("fallback_fn", [x], [2 * x + 1])
     with pytest.warns(RuntimeWarning, match="using casadi's generated C"):
-        built = build(g, "test-fallback", source=failing)
-    assert built.origin == "compiled" and float(built.function(3.0)) == 7.0
+        built = build(g, "test-fallback", source=GeneratedSource("branching", "t", failing))
+    # Labelled with the generator that wrote it, and cached under casadi's own key.
+    assert built.origin == "compiled" and built.generator == "casadi"
+    assert float(built.function(3.0)) == 7.0
+    again = build(g, "test-fallback")
+    assert again.origin == "cache" and again.path == built.path
 
 
 def _short_free():
@@ -237,8 +246,9 @@ def test_generator_is_in_the_cache_key():
     ours = build_loop(options, chunk=N)
     theirs = build_loop(options, chunk=N, codegen="casadi")
     assert ours.path != theirs.path
-    assert loop_generator(options, ours) == "branching"
-    assert loop_generator(options, theirs, "casadi") == "casadi"
+    assert ours.generator == "branching" and theirs.generator == "casadi"
+    bench = ModelOptions("adrc", substeps=2, plant="bench", taps=2)
+    assert not c_loop.supports(bench)  # the bench loop is casadi's C
 
 
 def test_simulate_batch_equals_separate_simulate_calls():

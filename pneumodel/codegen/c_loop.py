@@ -23,13 +23,19 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import os
+import sys
+from collections.abc import Callable
 from functools import cache
 
 import casadi as ca
 
 from ..symbolic import symbols as S
+from ..validation import InputError
 from . import branching
+from .compile import GeneratedSource
 from .functions import (
+    HELD_INPUTS,
     MODES,
     ModelOptions,
     chunk_function,
@@ -42,8 +48,29 @@ from .functions import (
     valve_flow_function,
 )
 
-__all__ = ["supports", "batch_chunk_function", "chunk_source", "flow_source",
-           "generator_fingerprint"]
+__all__ = ["CODEGENS", "codegen_choice", "generated", "supports", "batch_chunk_function",
+           "chunk_source", "flow_source", "accumulate_source", "generator_fingerprint"]
+
+
+#: Code generators of the compiled loops: "branching" (this module, where it covers the
+#: model; casadi's elsewhere) or "casadi" (casadi's own C generator).
+CODEGENS = ("branching", "casadi")
+
+
+def codegen_choice(codegen: str | None = None) -> str:
+    """``codegen``, else ``$PNEUMODEL_CODEGEN``, else "branching"; validated."""
+    choice = codegen or os.environ.get("PNEUMODEL_CODEGEN") or "branching"
+    if choice not in CODEGENS:
+        raise InputError(f"PNEUMODEL_CODEGEN = {choice!r}: allowed values {', '.join(CODEGENS)}")
+    return choice
+
+
+def generated(text: Callable[[], str], codegen: str | None = None) -> GeneratedSource | None:
+    """The branch-aware source for :func:`~pneumodel.codegen.compile.build` (``text`` prints
+    it on a cache miss), or None where casadi's generator is chosen."""
+    if codegen_choice(codegen) != "branching":
+        return None
+    return GeneratedSource("branching", generator_fingerprint(), text)
 
 
 def supports(options: ModelOptions) -> bool:
@@ -56,16 +83,14 @@ def supports(options: ModelOptions) -> bool:
 def batch_chunk_function(options: ModelOptions, n: int, runs: int) -> ca.Function:
     """``runs`` independent chunks of ``n`` samples in one call (casadi's ``map``): the
     definition (and the casadi VM fallback) of the batched library."""
-    if runs == 1:
-        return chunk_function(options, n)
     one = chunk_function(options, n)
-    return one.map(f"{one.name()}_x{runs}", "serial", runs, [], [])
+    return one if runs == 1 else one.map(f"{one.name()}_x{runs}", "serial", runs, [], [])
 
 
 @cache
 def generator_fingerprint() -> str:
     """Hash of this generator's code (part of the compiled libraries' cache key)."""
-    text = inspect.getsource(branching) + inspect.getsource(inspect.getmodule(chunk_source))
+    text = inspect.getsource(branching) + inspect.getsource(sys.modules[__name__])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -95,7 +120,7 @@ def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str], 
     per_call = [f"const double h = p[{t_s}] / {branching.c_literal(float(n))};",
                 *ctrl.hoisted[0]]
     functions: list[str] = []
-    modes, inp = f"(rc + {MODES.start})", "(wk + 3)"
+    modes, inp = f"(rc + {MODES.start})", f"(wk + {HELD_INPUTS.start})"
     if options.integrator == "rk4":
         rhs = branching.emit_body(plant_rhs_function(), ["s", "modes", "inp", "p"], ["ds"],
                                   {3: 0}, "r")
@@ -129,7 +154,7 @@ def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str], 
             "{", *("  " + line for line in stop.body), "}",
         ]
         per_sample_loop, guards = step, f"{rhs.n_guards} per right-hand side"
-        before_loop = []
+        before_loop: list[str] = []
     else:
         # The substep reads only the plant part of p (its first N_PLANT entries).
         sub = branching.emit_body(substep_function(options.integrator),
@@ -137,10 +162,11 @@ def _loop_body(options: ModelOptions) -> tuple[list[str], list[str], list[str], 
                                   {3: 0, 4: 0, 1: 1, 2: 1}, "q")
         per_call += sub.hoisted[0]
         per_sample_loop = [*sub.body, "memcpy(sv, sn, sizeof sv);"]
-        before_loop = sub.hoisted[1]  # the held modes' and inputs' values, once per sample
+        # The held modes' and inputs' values, once per sample.
+        before_loop = ["double sn[4];", *sub.hoisted[1]]
         guards = f"{sub.n_guards} per substep"
     per_sample = [
-        f"double cn[{max(nc, 1)}], rc[{n_rec_ctrl}], sv[4], sn[4];", "(void)sn;",
+        f"double cn[{max(nc, 1)}], rc[{n_rec_ctrl}], sv[4];",
         "{", *("  " + s for s in ctrl.body), "}",
         "memcpy(sv, x, sizeof sv);",
         "{", *("  " + s for s in before_loop),

@@ -36,11 +36,24 @@ class CompilerUnavailable(RuntimeError):
 
 @dataclass(frozen=True)
 class BuildResult:
-    """A loaded function and where it came from: ``"cache"``, ``"compiled"`` or ``"vm"``."""
+    """A loaded function, where it came from (``"cache"``, ``"compiled"`` or ``"vm"``) and
+    which generator wrote its C (``"casadi"``, or a :class:`GeneratedSource`'s name)."""
 
     function: ca.Function
     origin: str
     path: Path | None = None
+    generator: str = "casadi"
+
+
+@dataclass(frozen=True)
+class GeneratedSource:
+    """C source of a function from a generator other than casadi's (same name, signature
+    and external-function API): its ``generator`` name, the ``fingerprint`` of the
+    generator's code (part of the cache key) and ``text()``, called on a cache miss only."""
+
+    generator: str
+    fingerprint: str
+    text: Callable[[], str]
 
 
 def cache_dir() -> Path:
@@ -116,7 +129,7 @@ def compile_shared(source: Path, target: Path) -> None:
 
 def build(function: ca.Function, fingerprint: str, compiled: bool = True,
           announce: Callable[[str], None] | None = None,
-          source: Callable[[], str] | None = None) -> BuildResult:
+          source: GeneratedSource | None = None) -> BuildResult:
     """Load ``function`` compiled from the cache, compiling it on a miss.
 
     Parameters
@@ -126,17 +139,26 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
     compiled : False returns the casadi VM function directly.
     announce : called with "compiling NAME ..." before a compilation (not on a cache hit); it
         may return a context manager that is held while the compiler runs.
-    source : returns the C source to compile instead of casadi's generated code (the
-        branch-aware loop of :mod:`pneumodel.codegen.c_loop`): same function name and
-        signature, casadi's external-function API. ``fingerprint`` must then cover the
-        generator. If it raises, casadi's generator is used (with a warning).
+    source : C from another generator (the branch-aware loop of
+        :mod:`pneumodel.codegen.c_loop`), cached under a key that adds the generator's
+        fingerprint. If its ``text()`` raises, casadi's C is used (with a warning) and cached
+        under the plain key, so a library is always labelled with the generator that wrote it.
     """
     if not compiled:
-        return BuildResult(function, "vm")
+        return BuildResult(function, "vm", generator="vm")
     name = function.name()
+    text = None
     try:
         directory = cache_dir()
-        target = directory / f"{name}-{cache_key(name, fingerprint)}.so"
+        if source is not None:
+            own = f"{fingerprint}-{source.generator}-{source.fingerprint}"
+            target = directory / f"{name}-{cache_key(name, own)}.so"
+            if target.exists():
+                return BuildResult(ca.external(name, str(target)), "cache", target,
+                                   source.generator)
+            text = _generated_text(function, source)
+        if text is None:
+            target = directory / f"{name}-{cache_key(name, fingerprint)}.so"
         if not target.exists() and not os.access(directory, os.W_OK):
             raise PermissionError(f"cache folder {directory} is not writable")
     except OSError as exc:
@@ -144,39 +166,39 @@ def build(function: ca.Function, fingerprint: str, compiled: bool = True,
         warnings.warn(f"cannot use the compiled-code cache ({exc}); using the (slower) casadi "
                       f"VM instead (set PNEUMODEL_CACHE_DIR to a writable folder)",
                       RuntimeWarning, stacklevel=2)
-        return BuildResult(function, "vm")
+        return BuildResult(function, "vm", generator="vm")
+    generator = "casadi" if text is None else source.generator
     if target.exists():
-        return BuildResult(ca.external(name, str(target)), "cache", target)
+        return BuildResult(ca.external(name, str(target)), "cache", target, generator)
     # announce may return a context manager (a spinner) that stays open while gcc runs.
     status = announce(f"compiling {name} (once; cached in {target.parent})") if announce else None
     try:
         with status or nullcontext(), \
                 tempfile.TemporaryDirectory(prefix="pneumodel-cg-") as tmp:
-            compile_shared(_write_source(function, Path(tmp), source), target)
+            if text is None:
+                c_file = generate_c(function, Path(tmp))
+            else:
+                c_file = Path(tmp) / f"{name}.c"
+                c_file.write_text(text)
+            compile_shared(c_file, target)
     except (CompilerUnavailable, OSError) as exc:
         warnings.warn(
             f"compiling {name} failed; using the (slower) casadi VM instead: {exc}",
             RuntimeWarning,
             stacklevel=2,
         )
-        return BuildResult(function, "vm")
-    return BuildResult(ca.external(name, str(target)), "compiled", target)
+        return BuildResult(function, "vm", generator="vm")
+    return BuildResult(ca.external(name, str(target)), "compiled", target, generator)
 
 
-def _write_source(function: ca.Function, directory: Path,
-                  source: Callable[[], str] | None) -> Path:
-    """The C file to compile: ``source()`` if given and it succeeds, else casadi's code."""
-    if source is not None:
-        try:
-            text = source()
-        except (ValueError, KeyError, TypeError) as exc:
-            warnings.warn(f"branch-aware code for {function.name()} unavailable ({exc}); "
-                          f"using casadi's generated C", RuntimeWarning, stacklevel=3)
-        else:
-            path = directory / f"{function.name()}.c"
-            path.write_text(text)
-            return path
-    return generate_c(function, directory)
+def _generated_text(function: ca.Function, source: GeneratedSource) -> str | None:
+    """``source.text()``, or None (with a warning) if the generator cannot print it."""
+    try:
+        return source.text()
+    except (ValueError, KeyError, TypeError) as exc:
+        warnings.warn(f"{source.generator} code for {function.name()} unavailable ({exc}); "
+                      f"using casadi's generated C", RuntimeWarning, stacklevel=3)
+        return None
 
 
 class NativeCaller:

@@ -46,7 +46,8 @@ SAMPLE_INPUT_NAMES: tuple[str, ...] = tuple(s.name for s in S.SAMPLE_INPUT)
 N_INPUT = len(S.SAMPLE_INPUT)
 #: Length of the plant part of every parameter vector (what plant_rhs reads).
 N_PLANT = len(S.PLANT_VECTOR)
-_LEAK = slice(3, 6)  # (leak1, leak2, f_ext) in the sample input: held over the sample
+#: (leak1, leak2, f_ext) in the sample input: held over the sample.
+HELD_INPUTS = slice(3, 6)
 
 
 @dataclass(frozen=True)
@@ -263,7 +264,7 @@ def step_function(options: ModelOptions) -> ca.Function:
     modes = rec_ctrl[MODES]
     t_s = p[layout.parameter_vector.index(S.T_s)]
     if options.substeps <= UNROLL_MAX:
-        s_next = integrate_sample(s, modes, w[_LEAK], p, t_s, options.substeps,
+        s_next = integrate_sample(s, modes, w[HELD_INPUTS], p, t_s, options.substeps,
                                   options.integrator)
         sym_in = [X, w, p]
         X_next, rec = ca.cse([ca.vertcat(s_next, c_next), ca.vertcat(s, w[0], rec_ctrl, c_next)])
@@ -273,7 +274,7 @@ def step_function(options: ModelOptions) -> ca.Function:
     # Many substeps: an MX function around the SX controller and the compiled substep loop.
     Xm, wm, pm = ca.MX.sym("X", nx), ca.MX.sym("w", N_INPUT), ca.MX.sym("p", layout.n_param)
     c_n, r_c = controller_part_function(options)(Xm, wm, pm)
-    s_next = integrate_sample(Xm[0:4], r_c[MODES], wm[_LEAK], pm,
+    s_next = integrate_sample(Xm[0:4], r_c[MODES], wm[HELD_INPUTS], pm,
                               pm[layout.parameter_vector.index(S.T_s)], options.substeps,
                               options.integrator)
     rec = ca.vertcat(Xm[0:4], wm[0], r_c, c_n)

@@ -111,13 +111,9 @@ def parameter_vector(
     return np.array([values[s.name] for s in layout.parameter_vector], dtype=float)
 
 
+@lru_cache(maxsize=256)
 def zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     """Desired pressures for F_D = 0 [Pa]: the initial chamber pressures of every scenario."""
-    return _zero_force_pressures(parameters)
-
-
-@lru_cache(maxsize=256)
-def _zero_force_pressures(parameters: Parameters) -> tuple[float, float]:
     # sympy's exact substitution (~10 ms) is kept, not a lambdified float formula, so the
     # initial states stay bit for bit what they were; repeated plants (batches, tuning,
     # sweeps) are answered from the cache.

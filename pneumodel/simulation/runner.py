@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -12,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import __version__
+from ..codegen import c_loop
 from ..codegen.compile import BuildResult, NativeCaller, build
 from ..codegen.functions import (
     N_PLANT,
@@ -195,50 +195,23 @@ def chunk_length(options: ModelOptions, sample_time: float) -> int:
     return SHORT_CHUNK if options.plant == "bench" and sample_time >= 1e-5 else CHUNK
 
 
-#: Code generators of the compiled loop: "branching" (pneumodel.codegen.c_loop, where it
-#: covers the model; casadi's elsewhere) or "casadi" (casadi's own C generator).
-CODEGENS = ("branching", "casadi")
-
-
-def codegen_choice(codegen: str | None = None) -> str:
-    """``codegen``, else ``$PNEUMODEL_CODEGEN``, else "branching"; validated."""
-    choice = codegen or os.environ.get("PNEUMODEL_CODEGEN") or "branching"
-    if choice not in CODEGENS:
-        raise InputError(f"PNEUMODEL_CODEGEN = {choice!r}: allowed values {', '.join(CODEGENS)}")
-    return choice
-
-
-def loop_generator(options: ModelOptions, built: BuildResult,
-                   codegen: str | None = None) -> str:
-    """Which code ran the loop: "branching", "casadi" (casadi's C) or "vm"."""
-    from ..codegen import c_loop
-
-    if built.origin == "vm":
-        return "vm"
-    return "branching" if codegen_choice(codegen) == "branching" and c_loop.supports(options) \
-        else "casadi"
-
-
 def build_loop(options: ModelOptions, compiled: bool = True,
                announce: Callable[[str], None] | None = None,
                chunk: int = CHUNK, runs: int = 1, codegen: str | None = None) -> BuildResult:
     """The chunked closed loop of ``options`` (``chunk`` samples per call, ``runs``
     independent runs per call): compiled (from the cache) or the casadi VM.
 
-    ``codegen`` picks the C generator (:data:`CODEGENS`; default ``$PNEUMODEL_CODEGEN`` or
-    "branching"). Both compute the same numbers bit for bit (tested); the branch-aware one
-    evaluates only the taken branches. ``announce(message)`` is called before a library is
+    ``codegen`` picks the C generator (:data:`pneumodel.codegen.c_loop.CODEGENS`; default
+    ``$PNEUMODEL_CODEGEN`` or "branching"). Both compute the same numbers bit for bit
+    (tested); the branch-aware one evaluates only the taken branches; ``result.generator``
+    says which wrote the library. ``announce(message)`` is called before a library is
     compiled (a cache miss). Loaded once per process."""
-    from ..codegen import c_loop
-
-    choice = codegen_choice(codegen)
+    choice = c_loop.codegen_choice(codegen)
     # The chunk length and the run count enter the library's name, not the model hash.
     fingerprint = model_fingerprint(options) if chunk == CHUNK else \
         f"{model_fingerprint(options)}-chunk{chunk}"
-    source = None
-    if choice == "branching" and c_loop.supports(options):
-        fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
-        source = lambda: c_loop.chunk_source(options, chunk, runs)  # noqa: E731
+    source = c_loop.generated(lambda: c_loop.chunk_source(options, chunk, runs), choice) \
+        if c_loop.supports(options) else None
     function = c_loop.batch_chunk_function(options, chunk, runs)
     return _built(f"loop {options!r} {compiled} {chunk} {runs} {choice}", lambda: build(
         function, fingerprint, compiled=compiled, announce=announce, source=source))
@@ -395,19 +368,45 @@ def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
     ------
     InputError on bad input or on requests whose loops differ in structure.
     """
-    if not requests:
-        return []
-    runs = [_Run(r.controller, *prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
-                                        r.settings, r.refine), r.refine, None, r.metrics_only)
-            for r in requests]
-    first = runs[0]
+    runs = _runs_of(requests)
     for i, run in enumerate(runs[1:], start=1):
-        if run.options != first.options or run.ts != first.ts:
+        if run.options != runs[0].options or run.ts != runs[0].ts:
             raise InputError(
                 f"requests[{i}]: its loop ({run.options.tag()}, T_s = {run.ts:g} s) differs "
-                f"from requests[0]'s ({first.options.tag()}, T_s = {first.ts:g} s); a batch "
-                f"runs one compiled loop: split the batch by structure")
-    k = len(runs)
+                f"from requests[0]'s ({runs[0].options.tag()}, T_s = {runs[0].ts:g} s); a "
+                f"batch runs one compiled loop: split the batch by structure")
+    return _lockstep(runs, compiled, progress, announce) if runs else []
+
+
+def simulate_each(requests: Sequence[RunRequest], compiled: bool = True,
+                  announce: Callable[[str], None] | None = None,
+                  ) -> list[SimulationResult | SimulationFailure]:
+    """Every request, in order, with one lockstep batch (:func:`simulate_batch`) per loop
+    structure (the requests that share controller, driver, substeps ... and T_s)."""
+    runs = _runs_of(requests)
+    by_loop: dict[tuple, list[int]] = {}
+    for i, run in enumerate(runs):
+        by_loop.setdefault((run.options, run.ts), []).append(i)
+    out: list[SimulationResult | SimulationFailure | None] = [None] * len(runs)
+    for members in by_loop.values():
+        results = _lockstep([runs[i] for i in members], compiled, None, announce)
+        for i, result in zip(members, results):
+            out[i] = result
+    return out  # type: ignore[return-value]
+
+
+def _runs_of(requests: Sequence[RunRequest]) -> list[_Run]:
+    """The requests validated and prepared (inputs, accumulators), in order."""
+    return [_Run(r.controller, *prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
+                                        r.settings, r.refine), r.refine, None, r.metrics_only)
+            for r in requests]
+
+
+def _lockstep(runs: list[_Run], compiled: bool, progress: Callable[[int, int], None] | None,
+              announce: Callable[[str], None] | None
+              ) -> list[SimulationResult | SimulationFailure]:
+    """Runs of one loop structure, one compiled call per chunk for all of them."""
+    first, k = runs[0], len(runs)
     built = build_loop(first.options, compiled, announce, first.chunk, runs=k)
     fn = _caller(built)
     flows = _flow_caller(compiled, announce)
@@ -437,24 +436,6 @@ def simulate_batch(requests: Sequence[RunRequest], compiled: bool = True,
     return outcome  # type: ignore[return-value]
 
 
-def simulate_each(requests: Sequence[RunRequest], compiled: bool = True,
-                  announce: Callable[[str], None] | None = None,
-                  ) -> list[SimulationResult | SimulationFailure]:
-    """Every request, in order, with one :func:`simulate_batch` per loop structure (the
-    requests that share controller, driver, substeps ... and T_s run in lockstep)."""
-    by_loop: dict[tuple, list[int]] = {}
-    for i, r in enumerate(requests):
-        _, cfg, options, _ = prepare(r.controller, r.scenario, r.preset, r.params, r.gains,
-                                     r.settings, r.refine)
-        by_loop.setdefault((options, cfg.simulation.sample_time), []).append(i)
-    out: list[SimulationResult | SimulationFailure | None] = [None] * len(requests)
-    for members in by_loop.values():
-        results = simulate_batch([requests[i] for i in members], compiled, announce=announce)
-        for i, result in zip(members, results):
-            out[i] = result
-    return out  # type: ignore[return-value]
-
-
 def run_records(R: np.ndarray, run: int, chunk: int, n_records: int) -> np.ndarray:
     """Run ``run``'s records of a chunk call as (records x samples): from casadi's layout
     ``R[NR x N K]`` (a sample per column) or the branch-aware library's row-major
@@ -470,16 +451,10 @@ def run_records(R: np.ndarray, run: int, chunk: int, n_records: int) -> np.ndarr
 def _flow_caller(compiled: bool, announce: Callable[[str], None] | None,
                  codegen: str | None = None):
     """The compiled valve-flow function of the delivered-effort metric."""
-    from ..codegen import c_loop
-
-    choice = codegen_choice(codegen)
-    fingerprint, source = delivered_flow_fingerprint(), None
-    if choice == "branching":
-        fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
-        source = lambda: c_loop.flow_source(CHUNK)  # noqa: E731
+    choice = c_loop.codegen_choice(codegen)
     flow_built = _built(f"flows {compiled} {choice}", lambda: build(
-        delivered_flow_function(CHUNK), fingerprint, compiled=compiled, announce=announce,
-        source=source))
+        delivered_flow_function(CHUNK), delivered_flow_fingerprint(), compiled=compiled,
+        announce=announce, source=c_loop.generated(lambda: c_loop.flow_source(CHUNK), choice)))
     return _caller(flow_built)
 
 
@@ -601,7 +576,7 @@ class _Run:
                 **{f"v{j + 1}": duty[j] for j in range(4)}},
             backend=built.origin if built.origin == "vm" else "compiled",
             model_hash=model_fingerprint(options), wall_time_s=wall,
-            info={"build": built.origin, "codegen": loop_generator(options, built),
+            info={"build": built.origin, "codegen": built.generator,
                   "batch": batch, "metrics_only": self.metrics_only,
                   "substeps": options.substeps, "samples": self.n_samples,
                   "pneumodel": __version__, "notes": self.notes, "driver": options.driver,

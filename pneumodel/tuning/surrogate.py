@@ -34,6 +34,7 @@ import sympy as sp
 from ..codegen import c_loop
 from ..codegen.compile import NativeCaller, build
 from ..codegen.functions import (
+    HELD_INPUTS,
     N_INPUT,
     CasadiSymbols,
     ModelOptions,
@@ -44,7 +45,6 @@ from ..codegen.sympy_to_casadi import program_to_casadi, to_casadi
 from ..components.registry import DEFAULT_DRIVER
 from ..parameters import InputError, Preset, gain_specs, load_preset
 from ..simulation.inputs import initial_state, parameter_vector, sample_inputs
-from ..simulation.runner import codegen_choice
 from ..simulation.scenarios import Scenario, get_scenario
 from ..symbolic import symbols as S
 from ..symbolic.closed_loop import controller_sample
@@ -139,7 +139,7 @@ def _step_expressions(spec: SurrogateSpec, Xs: ca.SX, w: ca.SX, p: ca.SX, q: ca.
     c_next = ca.vertcat(*out[:nc]) if nc else ca.SX(0, 1)
     modes = ca.vertcat(*out[nc:nc + 2])
     t_s = p[layout.parameter_vector.index(S.T_s)]
-    s_next = integrate_sample(s, modes, w[3:6], p, t_s, spec.substeps, smooth=True)
+    s_next = integrate_sample(s, modes, w[HELD_INPUTS], p, t_s, spec.substeps, smooth=True)
     costs = Xs[nx + 2:nx + 5] + ca.vertcat(*out[nc + 2:nc + 5])
     return ca.vertcat(s_next, c_next, modes, costs)
 
@@ -247,14 +247,11 @@ class Surrogate:
             self._inputs.append((cfg, p, initial_state(layout, cfg.parameters, sc)))
         self.chunk = chunk
         fn = sensitivity_chunk(spec, chunk)
-        fingerprint, source = surrogate_fingerprint(spec), None
-        if codegen_choice() == "branching":
-            # The same SX step printed with its constant expressions hoisted out of the
-            # sample loop: the same numbers bit for bit, ~1.5x faster (tests, benchmarks).
-            fingerprint += f"-branching-{c_loop.generator_fingerprint()}"
-            source = lambda: c_loop.accumulate_source(  # noqa: E731
-                sensitivity_step(spec), chunk, fn.name())
-        built = build(fn, fingerprint, source=source)
+        # The same SX step printed with its constant expressions hoisted out of the sample
+        # loop: the same numbers bit for bit (tested), 0.82 s against 1.83 s for casadi's C
+        # per ADRC free-run rollout (measured for issue #11).
+        built = build(fn, surrogate_fingerprint(spec), source=c_loop.generated(
+            lambda: c_loop.accumulate_source(sensitivity_step(spec), chunk, fn.name())))
         # One caller per scenario: a NativeCaller owns its work buffers, so the scenarios can
         # run in threads at once (ctypes releases the GIL for the duration of the C call).
         self._callers = [
